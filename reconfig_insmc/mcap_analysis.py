@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Dict, List, Tuple, Union
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
@@ -118,7 +118,19 @@ def _stamp_ns(msg: Any) -> int:
     return s.sec * 1_000_000_000 + s.nanosec
 
 
-def arrays_from_mcap(path: PathLike, *, strict: bool = True
+def episodes(path: PathLike) -> List[Dict[str, Any]]:
+    """The episodes of a recorded run (the ``episodes`` value of its last ``/run_status``): one
+    per arrangement of the arm, ``[{episode, config, modules, start_step, steps, ...}]``; [] for
+    a recording made before episodes were recorded."""
+    status = run_status(path)
+    try:
+        eps = json.loads(status.get("episodes", "[]"))
+    except ValueError:
+        raise ValueError(f"{_resolve(path)}: {_RUN_STATUS}: 'episodes' is not valid JSON") from None
+    return eps if isinstance(eps, list) else []
+
+
+def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[int] = None
                      ) -> Tuple[Dict[str, np.ndarray], Dict[str, Any], List[Dict[str, Any]]]:
     """``(arrays, meta, events)`` of a recording (a ``.mcap`` file or a bag directory).
 
@@ -128,6 +140,10 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True
     ``strict=False`` a topic's missing steps become NaN instead (duplicates and stamps that are
     not steps still raise). ``dphi`` is NaN (not published). ``events`` is the JSON list in the
     ``events`` value of the last ``/run_status`` message ([] if there is none).
+
+    A run that was re-assembled has several episodes (:func:`episodes`): ``episode=i`` gives the
+    steps of episode i only, with its modules, and ``meta`` describes that episode's arm; the
+    default, for such a run, is an error that says so.
     """
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
@@ -137,9 +153,29 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True
     file = _resolve(path)
     meta = read_run_meta(file)
     _check_meta(file, meta)
+    period_ns = int(round(float(meta["control_period_s"]) * 1e9))
+    eps = episodes(file)
+    window = None                 # [first, last) stamp of the episode
+    t0 = 0.0
+    if episode is None and len(eps) > 1:
+        raise ValueError(f"{file}: the run was re-assembled ({len(eps)} episodes: "
+                         f"{', '.join(e['config'] for e in eps)}); choose one with episode=0..{len(eps) - 1}")
+    if episode is not None:
+        if not eps and episode == 0:
+            pass
+        elif not 0 <= episode < len(eps):
+            raise ValueError(f"{file}: no episode {episode} (the run has {max(len(eps), 1)})")
+        else:
+            ep = eps[episode]
+            c = ep["constraint"]
+            meta = dict(meta, config=ep["config"], joint_names=list(ep["modules"]),
+                        gear_ratios=list(ep["gear_ratios"]), constraint_normal=list(c["normal"]),
+                        constraint={k: c[k] for k in CONSTRAINT_KEYS}, episode=episode,
+                        duration_s=ep["steps"] * period_ns / 1e9, start_s=ep["start_step"] * period_ns / 1e9)
+            window = (ep["start_step"] * period_ns, (ep["start_step"] + ep["steps"]) * period_ns)
+            t0 = ep["start_step"] * period_ns / 1e9
     joints = [str(j) for j in meta["joint_names"]]
     n = len(joints)
-    period_ns = int(round(float(meta["control_period_s"]) * 1e9))
 
     series: Dict[str, _Series] = {}
 
@@ -203,6 +239,8 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True
                     last_status = msg
                     continue
                 s = series[channel.topic]
+                if window is not None and not window[0] <= _stamp_ns(msg) < window[1]:
+                    continue
                 try:
                     row = extract[channel.topic](msg)
                 except (IndexError, AttributeError) as exc:
@@ -278,7 +316,7 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True
     arrays["lambda"] = aligned(_CONSTRAINT_FORCE, 3) @ normal
     arrays["ee"] = aligned(_EE_ACTUAL, 3)
     arrays["ee_ref"] = aligned(_EE_DESIRED, 3)
-    arrays["phi"] = arrays["ee"] @ normal - _wall(meta["constraint"], arrays["t"])
+    arrays["phi"] = arrays["ee"] @ normal - _wall(meta["constraint"], arrays["t"] - t0)
     arrays["dphi"] = np.full(S, np.nan)
     order = ("t", "q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u", "tau_fc",
              "lambda", "phi", "dphi", "ee", "ee_ref")

@@ -32,6 +32,7 @@ def module_parameters(module, index: int, controller: str, control_period: float
     hd, fr = n.harmonic_drive, n.friction
     p = {"module": module.name, "type": module.type_name, "index": int(index), "controller": controller,
          "control_period_s": float(control_period),
+         "mount.xyz_m": [float(x) for x in module.mount_xyz], "mount.rpy_rad": [float(x) for x in module.mount_rpy],
          "nominal.rotor_inertia_kgm2": n.rotor_inertia, "nominal.gear_ratio": n.gear_ratio,
          "nominal.k_f0_nm_per_rad": hd.k_f0, "nominal.c_f_per_nm": hd.c_f, "nominal.k_w0_nm_per_rad": hd.k_w0,
          "nominal.c_w_per_nm": hd.c_w, "nominal.b_f_nms_per_rad": fr.b_f, "nominal.f_c_nm": fr.f_c,
@@ -51,7 +52,7 @@ def module_parameters(module, index: int, controller: str, control_period: float
 def parameter_defaults() -> dict:
     """Every parameter the module node declares, with a placeholder of the right type."""
     d = {"module": "", "type": "", "index": -1, "controller": "insmc", "control_period_s": 0.001,
-         "announce": True}
+         "mount.xyz_m": [float("nan")] * 3, "mount.rpy_rad": [float("nan")] * 3, "announce": True}
     for k in NOMINAL_KEYS:
         d[f"nominal.{k}"] = float("nan")
     for k in INSMC_SCALARS:
@@ -63,6 +64,18 @@ def parameter_defaults() -> dict:
     d["smc.lambda"] = float("nan")
     d["smc.gain_nm"] = float("nan")
     return d
+
+
+def mounting(p: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The module's mounting in the previous flange frame: (xyz (m), rpy (rad)), from
+    ``mount.xyz_m`` and ``mount.rpy_rad``. The simulator matches it against its arm descriptions."""
+    out = []
+    for key in ("mount.xyz_m", "mount.rpy_rad"):
+        v = p.get(key)
+        if not isinstance(v, (list, tuple)) or len(v) != 3:
+            raise ParameterError(f"parameter {key!r} must be a list of 3 numbers (got {v!r})")
+        out.append(tuple(_num({key: x}, key) for x in v))
+    return out[0], out[1]  # type: ignore[return-value]
 
 
 def _num(p: dict, key: str, positive: bool = False, nonneg: bool = False) -> float:

@@ -88,3 +88,42 @@ def _axis_name(u: np.ndarray) -> str:
         if abs(abs(u[i]) - 1.0) < 1e-9:
             return ("-" if u[i] < 0 else "") + n
     return "task direction"
+
+
+def reconfiguration_figure(episodes: list[dict], controller: str, path: Path) -> None:
+    """A re-assembled run: link position error and motor torque of every module, and the
+    constraint force, over the whole run; a dashed line and the configuration's name mark the
+    start of each episode. ``episodes``: [{'arrays', 'meta'}] in time order."""
+    joints = list(dict.fromkeys(j for ep in episodes for j in ep["meta"]["joint_names"]))
+    fig, axes = plt.subplots(3, 1, figsize=(10.0, 8.5), sharex=True)
+    labelled: set[str] = set()
+    for ep in episodes:
+        a, meta = ep["arrays"], ep["meta"]
+        t = a["t"]
+        err = (a["q"] - a["q_ref"]) * 1e3
+        for i, j in enumerate(meta["joint_names"]):
+            c = COLORS[joints.index(j) % 6]
+            label = None if j in labelled else j
+            labelled.add(j)
+            axes[0].plot(t, err[:, i], color=c, lw=0.8, label=label)
+            axes[1].plot(t, a["u"][:, i], color=c, lw=0.8, label=label)
+        axes[2].plot(t, a["lambda"], color="k", lw=0.8)
+        if len(t):
+            for ax in axes:
+                ax.axvline(t[0], color="0.4", ls="--", lw=0.8)
+            axes[0].annotate(f"{meta['config']} ({len(meta['joint_names'])} modules)", (t[0], 1.0),
+                             xycoords=("data", "axes fraction"), xytext=(4, -12), textcoords="offset points",
+                             fontsize=9)
+    axes[0].set_ylabel("link position error q - y_r (mrad)")
+    axes[1].set_ylabel("motor torque command u (N m)")
+    axes[2].set_ylabel("constraint force lambda (N)")
+    axes[2].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="lower right", fontsize=8)
+    axes[1].legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"Re-assembled during the run: {' -> '.join(ep['meta']['config'] for ep in episodes)}, "
+                 f"{CTRL_LABEL.get(controller, controller)}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

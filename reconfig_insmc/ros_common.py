@@ -58,6 +58,11 @@ def stamp_to_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def duration_to_ns(d) -> int:
+    """builtin_interfaces/Duration -> integer ns."""
+    return int(d.sec) * 1_000_000_000 + int(d.nanosec)
+
+
 def ns_to_stamp(ns: int, stamp) -> None:
     """Fill a builtin_interfaces/Time in place from integer ns."""
     stamp.sec = int(ns // 1_000_000_000)

@@ -11,7 +11,9 @@ the run exits non-zero; the recording is closed (or recovered) so it stays reada
 from __future__ import annotations
 
 import fcntl
+import math
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -181,7 +183,7 @@ class Supervisor:
         def pump():
             with fh:
                 for line in p.stdout:
-                    if on_line is not None and line.startswith("progress "):
+                    if on_line is not None and line.startswith(("progress ", "paused ")):
                         on_line(line)
                         continue
                     fh.write(line)
@@ -254,15 +256,80 @@ class Progress:
             self.stream.write("\n")
 
 
+# --------------------------------------------------------------------------- schedules
+@dataclass(frozen=True)
+class Change:
+    """At sim time ``t`` (s), the arm is re-assembled as ``cfg``."""
+
+    t: float
+    cfg: ArmConfig
+
+
+def parse_schedule(text: str, first: ArmConfig, duration: float) -> list[Change]:
+    """``"4:c3,8:a"`` -> changes at 4 s (to C3) and 8 s (back to A). Raises ScheduleError."""
+    from .config import ConfigError
+    changes: list[Change] = []
+    if not text.strip():
+        return changes
+    prev_t, prev_cfg = 0.0, first
+    for item in text.split(","):
+        t_text, sep, name = item.strip().partition(":")
+        if not sep or not name.strip():
+            raise ScheduleError(f"schedule entry {item.strip()!r}: expected TIME:CONFIG, like 4:c3")
+        try:
+            t = float(t_text)
+        except ValueError:
+            raise ScheduleError(f"schedule entry {item.strip()!r}: {t_text!r} is not a time in seconds") from None
+        if not (math.isfinite(t) and prev_t < t < duration):
+            raise ScheduleError(f"schedule entry {item.strip()!r}: times must increase and lie inside the run "
+                                f"(0, {duration:g}) s")
+        try:
+            cfg = load_arm_config(name.strip())
+        except ConfigError as exc:
+            raise ScheduleError(f"schedule entry {item.strip()!r}: {exc}") from None
+        if cfg.simulation.control_period != first.simulation.control_period:
+            raise ScheduleError(f"schedule entry {item.strip()!r}: control period {cfg.simulation.control_period:g} s "
+                                f"differs from the run's {first.simulation.control_period:g} s")
+        if cfg.path == prev_cfg.path:
+            raise ScheduleError(f"schedule entry {item.strip()!r}: the arm is already {cfg.name} then")
+        k = t / first.simulation.control_period
+        if abs(k - round(k)) > 1e-6:
+            raise ScheduleError(f"schedule entry {item.strip()!r}: {t:g} s is not a multiple of the control "
+                                f"period {first.simulation.control_period:g} s")
+        changes.append(Change(t, cfg))
+        prev_t, prev_cfg = t, cfg
+    return changes
+
+
+class ScheduleError(ValueError):
+    """A bad ``--schedule``: the message names the entry."""
+
+
+def module_changes(old: ArmConfig, new: ArmConfig, controller: str) -> tuple[list[str], list[str]]:
+    """(modules whose nodes stop, modules whose nodes start) to turn the arm ``old`` into ``new``.
+    A module that keeps its place, mounting and parameters keeps running (it resets at the new
+    episode); one that is re-mounted is restarted with its new parameters."""
+    from .module_params import module_parameters
+    h = old.simulation.control_period
+    was = {m.name: module_parameters(m, i, controller, h) for i, m in enumerate(old.modules)}
+    now = {m.name: module_parameters(m, i, controller, h) for i, m in enumerate(new.modules)}
+    stop = [n for n in was if n not in now or was[n] != now[n]]
+    start = [n for n in now if n not in was or was[n] != now[n]]
+    return stop, start
+
+
 def run(config: str, controller: str, duration: float | None, mode: str, out: Path,
         domain_id: int | None = None, step_timeout: float = 2.0, startup_timeout: float = 90.0,
-        quiet: bool = False, overwrite: bool = False) -> dict:
+        quiet: bool = False, overwrite: bool = False, schedule: str = "") -> dict:
     """One distributed run into ``out``; returns its metrics. Raises RunError, ConfigError.
 
-    An existing recording in ``out`` is kept unless ``overwrite`` (then it is replaced)."""
+    ``schedule`` ("4:c3,8:a"): at those sim times the simulator pauses and the runner stops and
+    starts module nodes so that the arm becomes that configuration. An existing recording in
+    ``out`` is kept unless ``overwrite`` (then it is replaced)."""
     cfg = load_arm_config(config)
     duration = cfg.simulation.duration if duration is None else float(duration)
     cfg = cfg.with_duration(duration)
+    changes = parse_schedule(schedule, cfg, duration)
     out.mkdir(parents=True, exist_ok=True)
     if (out / "run.mcap").exists() and not overwrite:
         raise RunError(f"{out / 'run.mcap'} exists: choose another --out, or pass --overwrite to replace it")
@@ -270,37 +337,95 @@ def run(config: str, controller: str, duration: float | None, mode: str, out: Pa
         (out / stale).unlink(missing_ok=True)
     for m in cfg.modules:
         write_module_params(cfg, controller, out / "params" / f"{m.name}.yaml", only=m.name)
+    for ch in changes:
+        for m in ch.cfg.modules:
+            write_module_params(ch.cfg, controller, params_file(out, m.name, ch.cfg), only=m.name)
     meta = run_meta_for(cfg, controller, duration, mode)
+    if changes:
+        meta["schedule"] = [{"t": c.t, "config": c.cfg.name, "config_path": str(c.cfg.path)} for c in changes]
     main = threading.current_thread() is threading.main_thread()   # signals can only be set there
     stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     previous = {sig: signal.signal(sig, _raise_stopped) for sig in stops} if main else {}
     try:
-        return _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_timeout, quiet, meta)
+        return _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_timeout, quiet, meta,
+                    changes)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
 
-def _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_timeout, quiet, meta) -> dict:
+def params_file(out: Path, module: str, cfg: ArmConfig | None = None) -> Path:
+    """The parameter file of a module node: ``params/<module>.yaml`` for the first arm,
+    ``params/<module>@<config>.yaml`` for an arm of the schedule."""
+    return out / "params" / (f"{module}.yaml" if cfg is None else f"{module}@{cfg.name}.yaml")
+
+
+def _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_timeout, quiet, meta,
+         changes) -> dict:
     with DomainLease(domain_id) as lease:
         sup = Supervisor(ros_environment(lease.domain_id), out / "logs")
         progress = Progress(f"{cfg.name}/{controller}/{mode}") if not quiet else None
+        pauses: "queue.Queue[str]" = queue.Queue()
+
+        def on_line(line: str) -> None:
+            if line.startswith("paused "):
+                pauses.put(line)
+            elif progress is not None:
+                progress(line)
         t_start = time.monotonic()
+        modules: dict[str, Proc] = {}
+        faults: list[str] = []
+
+        def start_module(name: str, params: Path, tag: str = "") -> None:
+            modules[name] = sup.start(f"module_{name}{tag}", "module", "module_controller",
+                                      ["-r", f"__ns:=/{name}", "-r", "__node:=controller", "--params-file", str(params)])
+
         try:
             from .nodes.mcap_recorder import ros_args as recorder_args
+            every = list(dict.fromkeys([m.name for m in cfg.modules]
+                                       + [m.name for c in changes for m in c.cfg.modules]))
             recorder = sup.start("mcap_recorder", "recorder", "mcap_recorder",
-                                 recorder_args(str(out / "run.mcap"), [m.name for m in cfg.modules], meta)[1:])
+                                 recorder_args(str(out / "run.mcap"), every, meta)[1:])
             recorder.expected_exit = True
             for m in cfg.modules:
-                sup.start(f"module_{m.name}", "module", "module_controller",
-                          ["-r", f"__ns:=/{m.name}", "-r", "__node:=controller",
-                           "--params-file", str(out / "params" / f"{m.name}.yaml")])
-            sim = sup.start("plant_simulator", "simulator", "plant_simulator", [
-                "-p", f"config:={cfg.path}", "-p", f"mode:={mode}", "-p", f"duration_s:={duration}",
-                "-p", f"step_timeout_s:={step_timeout}", "-p", f"startup_timeout_s:={startup_timeout}",
-                "-p", "progress:=true"], on_line=progress)
+                start_module(m.name, params_file(out, m.name))
+            sim_args = ["-p", f"config:={cfg.path}", "-p", f"mode:={mode}", "-p", f"duration_s:={duration}",
+                        "-p", f"step_timeout_s:={step_timeout}", "-p", f"startup_timeout_s:={startup_timeout}",
+                        "-p", "progress:=true"]
+            if changes:
+                sim_args += ["-p", "configs:=[" + ",".join(f"'{c.cfg.path}'" for c in changes) + "]",
+                             "-p", "pause_at_s:=[" + ",".join(repr(float(c.t)) for c in changes) + "]"]
+            sim = sup.start("plant_simulator", "simulator", "plant_simulator", sim_args, on_line=on_line)
             sim.expected_exit = True
-            _wait(sup, sim, recorder, startup_timeout + duration * 50 + 60)
+            plan = list(changes)
+            current = [cfg]
+
+            def on_pause() -> None:
+                while True:
+                    try:
+                        line = pauses.get_nowait()
+                    except queue.Empty:
+                        return
+                    try:
+                        t_pause = float(line.split()[1])
+                    except (IndexError, ValueError):
+                        continue
+                    if not plan or t_pause < plan[0].t - 1e-9:
+                        continue          # a pause of the simulator's own (modules came or went)
+                    ch = plan.pop(0)
+                    stop, begin = module_changes(current[0], ch.cfg, controller)
+                    if not quiet:
+                        print(f"t = {ch.t:g} s: re-assembling {current[0].name} -> {ch.cfg.name}"
+                              f" (stop {', '.join(stop) or 'none'}; start {', '.join(begin) or 'none'})",
+                              file=sys.stderr, flush=True)
+                    for name in stop:
+                        p = modules.pop(name)
+                        p.expected_exit = True
+                        sup.stop(p)
+                    for name in begin:
+                        start_module(name, params_file(out, name, ch.cfg), f"@{ch.cfg.name}")
+                    current[0] = ch.cfg
+            _wait(sup, sim, recorder, startup_timeout + duration * 50 + 60 * (1 + len(changes)), on_pause, faults)
         except BaseException:
             if threading.current_thread() is threading.main_thread():
                 for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):   # finish the clean-up first
@@ -314,27 +439,42 @@ def _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_
         sup.stop_all()
         wall = time.monotonic() - t_start
     try:
-        return _metrics_from_recording(cfg, controller, duration, out, wall, lease.domain_id)
+        m = _metrics_from_recording(cfg, controller, duration, out, wall, lease.domain_id)
     except ValueError as exc:
         raise RunError(f"incomplete recording {out / 'run.mcap'}: {exc}") from None
+    if faults:
+        m["faults"] = faults
+    return m
 
 
-def _wait(sup: Supervisor, sim: Proc, recorder: Proc, limit: float) -> None:
+def _wait(sup: Supervisor, sim: Proc, recorder: Proc, limit: float, on_pause=lambda: None,
+          faults: list | None = None) -> None:
+    """Until the simulator and the recorder have finished. A module node that dies is a fault
+    the simulator handles (its timeout policy); it is reported in ``faults``, and the run goes
+    on. The simulator or the recorder dying ends the run with a RunError."""
     end = time.monotonic() + limit
+    faults = [] if faults is None else faults
+    noted: set[int] = set()
     while True:
-        bad = sup.first_failure()
-        if bad is not None:
-            code = bad.popen.poll()
-            if bad is sim and code == 0:
-                pass  # the simulator finished: now the recorder closes the file
-            elif bad is recorder and code == 0 and sim.popen.poll() is not None:
+        on_pause()
+        for p in sup.procs:
+            code = p.popen.poll()
+            if code is None or (code == 0 and p.expected_exit) or p.pid in noted:
+                continue
+            if p.role == "module":
+                noted.add(p.pid)
+                text = (f"module_controller {p.label.removeprefix('module_')!r} (pid {p.pid}) "
+                        f"{_describe_exit(code)}; the simulator applies its timeout policy (log {p.log})")
+                faults.append(text)
+                print(f"warning: {text}", file=sys.stderr, flush=True)
+                continue
+            if p is sim and code == 0:
+                continue
+            if p is recorder and code == 0 and sim.popen.poll() is not None:
                 return
-            else:
-                what = {"module": "module_controller", "simulator": "plant_simulator",
-                        "recorder": "mcap_recorder"}[bad.role]
-                name = bad.label.removeprefix("module_")
-                raise RunError(f"{what} {name!r} (pid {bad.pid}) {_describe_exit(code)}; "
-                               f"log {bad.log}:\n{_tail(bad.log)}")
+            what = {"simulator": "plant_simulator", "recorder": "mcap_recorder"}[p.role]
+            raise RunError(f"{what} {p.label!r} (pid {p.pid}) {_describe_exit(code)}; "
+                           f"log {p.log}:\n{_tail(p.log)}")
         if sim.popen.poll() == 0 and recorder.popen.poll() == 0:
             return
         if time.monotonic() > end:
@@ -363,16 +503,50 @@ def _salvage(path: Path) -> None:
 def _metrics_from_recording(cfg: ArmConfig, controller: str, duration: float, out: Path, wall: float,
                             domain_id: int) -> dict:
     from .experiments import write_run
-    from .mcap_analysis import arrays_from_mcap, run_status
-    arrays, meta, events = arrays_from_mcap(out / "run.mcap")
+    from .mcap_analysis import arrays_from_mcap, episodes, run_status
     status = run_status(out / "run.mcap")
     ros = {k: _num(v) for k, v in status.items()
-           if not k.startswith("count:") and k not in ("events", "controllers", "aborted")}
-    extra = {"backend": "ros", "mode": meta.get("mode"), "domain_id": domain_id, "run_wall_time_s": wall,
+           if not k.startswith("count:") and k not in ("events", "controllers", "aborted", "episodes")}
+    extra = {"backend": "ros", "mode": status.get("mode"), "domain_id": domain_id, "run_wall_time_s": wall,
              "ros": ros}
     if status.get("aborted"):
         extra["aborted"] = True
-    return write_run(out, cfg, controller, arrays, events, duration, "ros", extra)
+    eps = episodes(out / "run.mcap")
+    if len(eps) <= 1:
+        arrays, meta, events = arrays_from_mcap(out / "run.mcap", episode=0 if eps else None)
+        return write_run(out, cfg, controller, arrays, events, duration, "ros", extra)
+    return _episode_metrics(out, controller, duration, eps, extra)
+
+
+def _episode_metrics(out: Path, controller: str, duration: float, eps: list, extra: dict) -> dict:
+    """metrics.json of a re-assembled run: one entry per episode, time series
+    ``timeseries_episode<i>.npz`` and the figure ``fig_reconfiguration.png``."""
+    import json
+
+    from .experiments import metrics_for, run_meta
+    from .mcap_analysis import arrays_from_mcap
+    from .plotting import reconfiguration_figure
+    from .simulation import save_timeseries
+    per, runs, events = [], [], []
+    for i, ep in enumerate(eps):
+        arrays, meta, events = arrays_from_mcap(out / "run.mcap", episode=i)
+        cfg_i = load_arm_config(ep["config_path"])
+        t0 = meta["start_s"]
+        t1 = t0 + meta["duration_s"]
+        inside = [e for e in events if t0 - 1e-9 <= e["t"] < t1 - 1e-9]
+        m = metrics_for(cfg_i, controller, arrays, inside, meta["duration_s"])
+        m.update(episode=i, start_s=t0, modules=list(ep["modules"]))
+        per.append(m)
+        save_timeseries(out / f"timeseries_episode{i}.npz", arrays,
+                        dict(run_meta(cfg_i, controller, meta["duration_s"], "ros"), episode=i, start_s=t0))
+        runs.append({"arrays": arrays, "meta": meta})
+    reconfiguration_figure(runs, controller, out / "fig_reconfiguration.png")
+    metrics = {"config": " -> ".join(ep["config"] for ep in eps), "controller": controller,
+               "duration_s": duration, "episodes": per, "events": events, **extra}
+    tmp = out / "metrics.json.tmp"
+    tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+    tmp.replace(out / "metrics.json")
+    return metrics
 
 
 def _num(v: str):

@@ -42,8 +42,12 @@ def fake_module(name, index, type_name, answer_steps, effort):
     node.create_subscription(JointTrajectory, rc.REFERENCE, lambda m: None, rc.STEP_QOS)
     ann = node.create_publisher(DiagnosticStatus, rc.MODULES, rc.LATCHED_QOS)
     s = DiagnosticStatus(name=name, hardware_id=type_name, message="module announcement")
+    from reconfig_insmc.config import load_arm_config
+    m = load_arm_config("a").modules[index]          # mounted as in configuration A
     s.values = [KeyValue(key="index", value=str(index)), KeyValue(key="type", value=type_name),
-                KeyValue(key="controller", value="fake")]
+                KeyValue(key="controller", value="fake"),
+                KeyValue(key="mount", value=json.dumps({"xyz_m": list(m.mount_xyz), "rpy_rad": list(m.mount_rpy)})),
+                KeyValue(key="instance", value=f"fake-{time.time_ns()}")]
     ann.publish(s)
     print(json.dumps({"ready": True}), flush=True)
     spin_for(node, 120.0)

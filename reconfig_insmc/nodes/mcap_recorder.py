@@ -195,18 +195,34 @@ class McapRecorder(Node):
         add_run_meta(self.writer, self.run_meta_text)
         self._subs = []
         for topic, msg_type in self.topics.items():
-            latched = topic in ros_common.LATCHED_TOPICS
-            offered = ros_common.LATCHED_QOS if latched else ros_common.STEP_QOS
-            channel = self.writer.add_topic(topic, msg_type, [offered])
-            callback = self._make_callback(topic, channel, msg_type)
-            qos = ros_common.RECORDER_LATCHED_QOS if latched else ros_common.RECORDER_QOS
-            self._subs.append(self.create_subscription(message_class(msg_type), topic, callback, qos,
-                                                       raw=True))
+            self._subscribe(topic, msg_type)
         from diagnostic_msgs.msg import DiagnosticStatus
         self._matched_pub = self.create_publisher(DiagnosticStatus, MATCHED_TOPIC, ros_common.LATCHED_QOS)
         self._matched: Optional[Dict[str, int]] = None
         self.update_matched()
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.writer.path}")
+
+    def _subscribe(self, topic: str, msg_type: str) -> None:
+        latched = topic in ros_common.LATCHED_TOPICS
+        offered = ros_common.LATCHED_QOS if latched else ros_common.STEP_QOS
+        channel = self.writer.add_topic(topic, msg_type, [offered])
+        callback = self._make_callback(topic, channel, msg_type)
+        qos = ros_common.RECORDER_LATCHED_QOS if latched else ros_common.RECORDER_QOS
+        self._subs.append(self.create_subscription(message_class(msg_type), topic, callback, qos, raw=True))
+
+    def add_module(self, name: str) -> None:
+        """Record a module that announced itself on /modules but was not in ``modules``
+        (a module added to the arm while it runs): its state, reference and command."""
+        if name in self.modules or not name or "/" in name or self.writer.closed:
+            return
+        self.modules.append(name)
+        self.get_logger().info(f"module {name} announced: recording its topics too")
+        for topic, msg_type in ros_common.recorded_topics([name]).items():
+            if topic not in self.topics:
+                self.topics[topic] = msg_type
+                self.counts[topic] = 0
+                self._subscribe(topic, msg_type)
+        self.update_matched()
 
     def update_matched(self) -> None:
         """Publish the publishers matched per subscription if that changed."""
@@ -284,6 +300,22 @@ class McapRecorder(Node):
                 counts[topic] += 1
                 self._on_run_status(data)
             return on_status
+
+        if topic == ros_common.MODULES:
+            def on_module(data: bytes) -> None:
+                try:
+                    write(channel, data, self.clock_ns)
+                except McapIOError as exc:
+                    self._bad(topic, exc)
+                    return
+                counts[topic] += 1
+                from diagnostic_msgs.msg import DiagnosticStatus
+                from rclpy.serialization import deserialize_message
+                try:
+                    self.add_module(deserialize_message(data, DiagnosticStatus).name)
+                except Exception as exc:  # noqa: BLE001 - a broken announcement is still recorded
+                    self._bad(topic, exc)
+            return on_module
 
         def on_message(data: bytes) -> None:
             try:

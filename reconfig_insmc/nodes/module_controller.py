@@ -7,11 +7,23 @@ same stamp, and publishes ``command`` with the stamp echoed. It announces itself
 ``/modules`` topic. Interface: docs/interfaces.md.
 
     module_controller --ros-args -r __ns:=/joint1 -r __node:=controller --params-file joint1.yaml
+
+Episodes: the reference's ``time_from_start`` is the task time since the start of the current
+episode. A reference whose ``time_from_start`` is not after the last one starts a new episode
+(the simulator re-assembled the arm): the controller is rebuilt from its parameters, so its
+integral states start again from z(0) = -e(0) at the first step of the episode.
+
+Leaving: on SIGINT or SIGTERM the node publishes a last announcement with message ``leaving``
+(the simulator takes the module out of the arm and re-assembles it), then exits 0.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
 import sys
+import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -23,7 +35,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from .. import ros_common as rc
 from ..controllers import JointReference, MeasurementError, ModuleMeasurement
-from ..module_params import ParameterError, controller_from_parameters, parameter_defaults
+from ..module_params import ParameterError, controller_from_parameters, mounting, parameter_defaults
+
+ANNOUNCED = "module announcement"   #: message of an announcement of a module that is running
+LEAVING = "leaving"                 #: message of the last announcement of a module that stops
+PARAM_PREFIX = "param:"             #: announcement values: every parameter, JSON-encoded
 
 
 class ModuleController(Node):
@@ -38,7 +54,14 @@ class ModuleController(Node):
         self.module = params["module"] or self.get_namespace().strip("/").split("/")[-1]
         if not self.module:
             raise ParameterError("parameter 'module' is empty and the node has no namespace")
+        params["module"] = self.module
+        self.params = params
         self.controller = controller_from_parameters(params)
+        self.mount = mounting(params)
+        self.instance = f"{os.getpid()}-{time.time_ns()}"
+        self._last_tau_ns = -1
+        self.episodes = 0
+        self.torque_limit = float(params["nominal.torque_limit_nm"])
         self.kind = params["controller"]
         self.index = int(params["index"])
         self.type_name = params["type"]
@@ -54,18 +77,44 @@ class ModuleController(Node):
         self.create_subscription(JointTrajectory, rc.REFERENCE, self.on_reference, rc.STEP_QOS)
         self.pub_announce = self.create_publisher(DiagnosticStatus, rc.MODULES, rc.LATCHED_QOS)
         self._events_sent = 0
-        if params["announce"]:
+        self._command_subscribers = 0
+        self._announce_on = bool(params["announce"])
+        if self._announce_on:
             self.announce()
         self.get_logger().info(f"module {self.module} (type {self.type_name}, index {self.index}) running "
                                f"{self.kind.upper()} at {1.0 / self.controller.h:g} Hz")
 
-    def announce(self) -> None:
+    def announce(self, message: str = ANNOUNCED) -> None:
+        """Latched announcement on ``/modules``: who this module is, where it is mounted, and
+        every parameter it runs with (``param:<name>``, JSON), so a recording holds them."""
         s = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.module, hardware_id=self.type_name,
-                             message="module announcement")
+                             message=message)
         s.values = [KeyValue(key="index", value=str(self.index)), KeyValue(key="type", value=self.type_name),
                     KeyValue(key="controller", value=self.kind),
-                    KeyValue(key="node", value=self.get_fully_qualified_name())]
+                    KeyValue(key="node", value=self.get_fully_qualified_name()),
+                    KeyValue(key="mount", value=json.dumps({"xyz_m": list(self.mount[0]),
+                                                            "rpy_rad": list(self.mount[1])})),
+                    KeyValue(key="instance", value=self.instance),
+                    KeyValue(key="command_subscribers", value=str(self._command_subscribers))]
+        s.values += [KeyValue(key=PARAM_PREFIX + k, value=json.dumps(v)) for k, v in self.params.items()]
         self.pub_announce.publish(s)
+
+    def check_matched(self) -> None:
+        """Announce again when the readers matched by ``command`` change: a reader can match this
+        writer before the writer matches the reader, and what is published in between is lost to
+        that reader, so the simulator waits until every module's writer reports its readers."""
+        n = self.pub_command.get_subscription_count()
+        if n != self._command_subscribers:
+            self._command_subscribers = n
+            if self._announce_on:
+                self.announce()
+
+    def leave(self, timeout_s: float = 1.0) -> None:
+        """Tell the simulator this module is being taken off the arm, and wait until it heard."""
+        from rclpy.duration import Duration
+        self.pub_command.wait_for_all_acked(Duration(seconds=timeout_s))
+        self.announce(LEAVING)
+        self.pub_announce.wait_for_all_acked(Duration(seconds=timeout_s))
 
     # ------------------------------------------------------------------ callbacks
     def on_state(self, msg: JointState) -> None:
@@ -90,11 +139,24 @@ class ModuleController(Node):
             return
         try:
             meas, r = self.decode(st, ref)
+        except MeasurementError as exc:
+            self.warn(f"refused step at {k_ns * 1e-9:.4f} s: {exc}", level=DiagnosticStatus.ERROR)
+            return
+        tau_ns = rc.duration_to_ns(ref.points[0].time_from_start)
+        if tau_ns <= self._last_tau_ns:
+            self.new_episode(k_ns)
+        try:
             u = self.controller.step(meas, r, k_ns * 1e-9)
         except MeasurementError as exc:
             self.warn(f"refused step at {k_ns * 1e-9:.4f} s: {exc}", level=DiagnosticStatus.ERROR)
             return
+        if not (math.isfinite(u) and abs(u) <= self.torque_limit):
+            # the core clips to the limit; this guard keeps a defect of it off the motor
+            self.warn(f"refused to publish the command {u!r} N m at {k_ns * 1e-9:.4f} s: not finite or "
+                      f"beyond the torque limit {self.torque_limit:g} N m", level=DiagnosticStatus.ERROR)
+            return
         self._last_k_ns = k_ns
+        self._last_tau_ns = tau_ns
         cmd = self._command
         cmd.header.stamp = st.header.stamp
         cmd.effort = [u]
@@ -108,6 +170,13 @@ class ModuleController(Node):
         if len(self._states) > 100 or len(self._refs) > 100:
             self._states = {s: m for s, m in self._states.items() if s > k_ns}
             self._refs = {s: m for s, m in self._refs.items() if s > k_ns}
+
+    def new_episode(self, k_ns: int) -> None:
+        """The arm was re-assembled: a fresh controller, integral states from z(0) = -e(0)."""
+        self.controller = controller_from_parameters(self.params)
+        self._events_sent = 0
+        self.episodes += 1
+        self.get_logger().info(f"new episode at {k_ns * 1e-9:.4f} s: controller reset")
 
     def decode(self, st: JointState, ref: JointTrajectory) -> tuple[ModuleMeasurement, JointReference]:
         if len(st.position) != 2 or len(st.velocity) != 2:
@@ -131,26 +200,37 @@ class ModuleController(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ModuleController()
-        executor = _executor()
-        executor.add_node(node)
-        # spin_once in a loop, not spin(): rclpy 7.1.6's EventsExecutor.spin() delivers no
-        # callbacks to a node with use_sim_time (seen here); spin_once does.
-        while rclpy.ok() and not rc.supervisor_gone():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ParameterError as exc:
-        print(f"module_controller: error: {exc}", file=sys.stderr)
+    if not rc.init_rclpy("module_controller", args):
         return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    node = None
+    code = 0
+    with rc.stop_signals() as stop:
+        try:
+            node = ModuleController()
+            executor = _executor()
+            executor.add_node(node)
+            # spin_once in a loop, not spin(): rclpy 7.1.6's EventsExecutor.spin() delivers no
+            # callbacks to a node with use_sim_time (seen here); spin_once does.
+            next_check = 0.0
+            while rclpy.ok() and not stop and not rc.supervisor_gone():
+                executor.spin_once(timeout_sec=0.1)
+                now = time.monotonic()
+                if now >= next_check:
+                    node.check_matched()
+                    next_check = now + 0.1
+            if stop:
+                node.get_logger().info(f"{stop[0]}: module {node.module} leaves the arm")
+                node.leave()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except ParameterError as exc:
+            print(f"module_controller: error: {exc}", file=sys.stderr)
+            code = 2
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+    return code
 
 
 def _executor():

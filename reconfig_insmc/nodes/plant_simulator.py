@@ -37,12 +37,16 @@ from ..plant import PlantEvent, SimulationAborted
 from ..simulation import SimulationCore
 
 PARAMETERS = {
-    "config": "a",                 # a, b, c3 or a path: mounting, constraint, task, periods
+    "config": "a",                 # a, b, c3 or a path: the arm at the start (mounting, constraint, task)
+    "configs": ["a", "b", "c3"],   # further arm descriptions the simulator may re-assemble into
     "mode": "lockstep",            # lockstep | realtime
-    "duration_s": 0.0,             # 0: the configuration's duration
-    "step_timeout_s": 2.0,         # lockstep: wall-clock wait for one step's commands
+    "duration_s": 0.0,             # 0: the configuration's duration (sim time, all episodes)
+    "step_timeout_s": 2.0,         # wall-clock wait for one step's commands, then the module is lost
     "timeout_policy": "hold",      # hold (reuse the last command) | brake (command 0)
     "startup_timeout_s": 60.0,     # modules announced and every publisher matched
+    "reconfigure_timeout_s": 60.0,  # a pause: wait this long for modules that form a known arm
+    "settle_s": 0.5,               # a pause: the module set must be unchanged this long (wall)
+    "pause_at_s": Parameter.Type.DOUBLE_ARRAY,   # sim times of planned re-assemblies (schedule)
     "expected_recorders": 1,       # subscribers besides the modules that must match before step 0
     "clock_rate_hz": 100.0,        # /clock publication rate in sim time; 0 = every step
     "marker_rate_hz": 25.0,
@@ -50,10 +54,45 @@ PARAMETERS = {
     "realtime_deadline_fraction": 0.5,   # realtime: wait this fraction of a period for commands
     "progress": False,             # print 'progress <t> <duration>' lines on stdout
 }
+ERROR_EVENTS = ("module_lost", "malformed_command", "hd_overload", "torque_limit", "non_finite_state",
+                "non_finite_acceleration", "reconfiguration_failed")
+MOUNT_TOL = 1e-9                   # m, rad: announced mounting equals a description's
 
 
 class StartupError(RuntimeError):
     """The run cannot start: missing modules, wrong modules, or no matching subscribers."""
+
+
+class ReconfigurationError(StartupError):
+    """After a pause, the modules present form no arm the simulator knows."""
+
+
+def _mount_of(a: dict):
+    try:
+        m = json.loads(a.get("mount", ""))
+        return tuple(float(x) for x in m["xyz_m"]), tuple(float(x) for x in m["rpy_rad"])
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+def _same_mount(announced, m) -> bool:
+    if announced is None:
+        return False
+    xyz, rpy = announced
+    return (len(xyz) == 3 and len(rpy) == 3
+            and all(abs(a - b) <= MOUNT_TOL for a, b in zip(xyz + rpy, tuple(m.mount_xyz) + tuple(m.mount_rpy))))
+
+
+def match_arrangement(present: dict, catalogue: list):
+    """The first arm description of ``catalogue`` made of exactly the modules ``present``
+    (name -> announcement values), each at its announced chain index and mounting; or None."""
+    for cfg in catalogue:
+        if sorted(m.name for m in cfg.modules) != sorted(present):
+            continue
+        if all(str(present[m.name].get("index")) == str(i) and _same_mount(_mount_of(present[m.name]), m)
+               for i, m in enumerate(cfg.modules)):
+            return cfg
+    return None
 
 
 class PlantSimulator(Node):
@@ -63,16 +102,32 @@ class PlantSimulator(Node):
         super().__init__("plant_simulator", parameter_overrides=[Parameter("use_sim_time", value=False)])
         for name, default in PARAMETERS.items():
             self.declare_parameter(name, default)
-        self.p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.p = {}
+        for name in PARAMETERS:
+            try:
+                self.p[name] = self.get_parameter(name).value
+            except Exception:  # noqa: BLE001 - an array parameter left unset
+                self.p[name] = []
         if self.p["mode"] not in ("lockstep", "realtime"):
             raise StartupError(f"parameter mode must be 'lockstep' or 'realtime', got {self.p['mode']!r}")
         if self.p["timeout_policy"] not in ("hold", "brake"):
             raise StartupError(f"parameter timeout_policy must be 'hold' or 'brake', got {self.p['timeout_policy']!r}")
+        self.pauses = sorted(float(t) for t in (self.p["pause_at_s"] or []))
+        if any(not (np.isfinite(t) and t > 0) for t in self.pauses):
+            raise StartupError(f"parameter pause_at_s must hold positive times, got {self.pauses}")
         self.layout = load_arm_config(self.p["config"])
+        self.catalogue = [self.layout]
+        for c in self.p["configs"] or []:
+            cfg = load_arm_config(c)
+            if all(cfg.path != k.path for k in self.catalogue):
+                self.catalogue.append(cfg)
         self.names = [m.name for m in self.layout.modules]
         self.executor = None
-        self._drain = 4 * len(self.names) + 4     # callbacks taken per missed deadline
         self._announced: dict[str, dict] = {}
+        self._change_serial = 0            # +1 whenever the set of modules on the arm changes
+        self._last_change = time.monotonic()
+        self.lost: dict[str, str] = {}     # module -> instance that stopped answering
+        self.uncounted: set[str] = set()   # command topics of lost modules: counts unknown
         self.create_subscription(DiagnosticStatus, rc.MODULES, self.on_announce, rc.RECORDER_LATCHED_QOS)
         self._recorder_matched: dict[str, int] = {}
         self.create_subscription(DiagnosticStatus, rc.RECORDER_MATCHED, self.on_recorder_matched, rc.LATCHED_QOS)
@@ -84,41 +139,80 @@ class PlantSimulator(Node):
         self.pub_ee_ref = self.create_publisher(PointStamped, rc.EE_DESIRED, rc.STEP_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS, rc.STEP_QOS)
         self.pub_markers = self.create_publisher(MarkerArray, rc.MARKERS, rc.STEP_QOS)
-        self.pub_state, self.pub_ref = [], []
-        for name in self.names:
-            t = rc.module_topics(name)
-            self.pub_state.append(self.create_publisher(JointState, t["state"], rc.STEP_QOS))
-            self.pub_ref.append(self.create_publisher(JointTrajectory, t["reference"], rc.STEP_QOS))
-            self.create_subscription(JointState, t["command"], self._command_cb(len(self.pub_state) - 1), rc.STEP_QOS)
-        self._cmd_stamp = [-1] * len(self.names)
-        self._cmd_u = [0.0] * len(self.names)
+        self._module_io: dict[str, tuple] = {}     # module -> (state publisher, reference publisher)
+        self._slot: dict[str, int] = {}            # module -> its index in this episode
+        self.events_all: list[PlantEvent] = []     # every event of the run, sim time of the run
+        self.episodes: list[dict] = []
         self._pub_wall: dict[int, float] = {}
-        self.latencies: list[list[float]] = [[] for _ in self.names]   # per module (s)
         self.counts: dict[str, int] = {}
+        self.controllers: dict[str, str] = {}
+        self._episode_plant: list = []            # (episode, its plant's events list)
+        self._node_events_sent = 0
+        self._plant_seen = 0
+        self._episode_serial = 0
+        self._lost_stamp: dict[str, int] = {}
+        self._last_u: dict[str, float] = {}
+        self.latency_by_name: dict[str, list] = {}
+        self._missed: dict[str, int] = {}
+        self._overruns = 0
+        self.k0 = 0
+        self.set_modules(self.names)
         self.status("waiting")
+
+    def set_modules(self, names: list[str]) -> None:
+        """The modules of this episode: their topics (created once per module) and slots."""
+        self.names = list(names)
+        for name in names:
+            if name not in self._module_io:
+                t = rc.module_topics(name)
+                self._module_io[name] = (self.create_publisher(JointState, t["state"], rc.STEP_QOS),
+                                         self.create_publisher(JointTrajectory, t["reference"], rc.STEP_QOS))
+                self.create_subscription(JointState, t["command"], self._command_cb(name), rc.STEP_QOS)
+        self.pub_state = [self._module_io[n][0] for n in names]
+        self.pub_ref = [self._module_io[n][1] for n in names]
+        self._slot = {n: i for i, n in enumerate(names)}
+        self._cmd_stamp = [-1] * len(names)
+        self._cmd_u = [0.0] * len(names)
+        self._drain = 4 * len(names) + 4     # callbacks taken per missed deadline
 
     # ------------------------------------------------------------------ subscriptions
     def on_announce(self, msg: DiagnosticStatus) -> None:
-        values = {kv.key: kv.value for kv in msg.values}
-        self._announced[msg.name] = {"type": msg.hardware_id, **values}
+        values = {kv.key: kv.value for kv in msg.values if not kv.key.startswith("param:")}
+        new = {"type": msg.hardware_id, "state": msg.message, **values}
+        old = self._announced.get(msg.name)
+        self._announced[msg.name] = new
+        if msg.name in self.lost and new["state"] != "leaving" and new.get("instance") != self.lost[msg.name]:
+            self.get_logger().info(f"module {msg.name} restarted (instance {new.get('instance')}): rejoining")
+            return          # a restart of a lost module: it rejoins when it answers a step
+        key = lambda a: None if a is None else (a["state"] == "leaving", a.get("index"), a.get("mount"),  # noqa: E731
+                                                a["type"])
+        if key(old) != key(new):
+            self._change_serial += 1
+            self._last_change = time.monotonic()
+
+    def present(self) -> dict:
+        """Modules on the arm now: announced and not leaving (name -> announcement)."""
+        return {n: a for n, a in self._announced.items() if a["state"] != "leaving"}
 
     def on_recorder_matched(self, msg: DiagnosticStatus) -> None:
         for kv in msg.values:
             if kv.key.startswith("matched:"):
                 self._recorder_matched[kv.key[len("matched:"):]] = int(kv.value)
 
-    def _command_cb(self, i: int):
-        topic = rc.module_topics(self.names[i])["command"]
+    def _command_cb(self, name: str):
+        topic = rc.module_topics(name)["command"]
 
         def cb(msg: JointState) -> None:
             self._count(topic)      # every command the module published reaches the recorder too
+            i = self._slot.get(name)
             stamp = rc.stamp_to_ns(msg.header.stamp)
             if len(msg.effort) != 1 or not np.isfinite(msg.effort[0]):
                 text = f"malformed command ignored: effort {list(msg.effort)!r} stamped {stamp} ns"
-                self.get_logger().error(f"{self.names[i]}: {text}")
-                if hasattr(self, "core"):
-                    self.extra_events.append(PlantEvent(stamp * 1e-9, "malformed_command", self.names[i], text))
+                self.get_logger().error(f"{name}: {text}")
+                self.events_all.append(PlantEvent(stamp * 1e-9, "malformed_command", name, text))
                 return
+            if i is None:
+                return              # a module that is not part of this episode's arm
             now = time.perf_counter()
             if stamp < self._cmd_stamp[i]:
                 return              # an older step's command, overtaken: never go back
@@ -126,7 +220,7 @@ class PlantSimulator(Node):
             self._cmd_u[i] = float(msg.effort[0])
             sent = self._pub_wall.get(stamp)
             if sent is not None:      # realtime: state-to-command latency, late commands included
-                self.latencies[i].append(now - sent)
+                self.latency_by_name.setdefault(name, []).append(now - sent)
         return cb
 
     # ------------------------------------------------------------------ start-up
@@ -151,30 +245,39 @@ class PlantSimulator(Node):
         return True
 
     def wait_for_modules(self, deadline: float) -> None:
-        if not self.spin_until(lambda: all(n in self._announced for n in self.names), deadline):
-            missing = [n for n in self.names if n not in self._announced]
+        if not self.spin_until(lambda: all(n in self.present() for n in self.names), deadline):
+            missing = [n for n in self.names if n not in self.present()]
             raise StartupError(f"modules not announced within {self.p['startup_timeout_s']:g} s: "
                                f"{', '.join(missing)} (is a module_controller running for each?)")
-        announced = dict(self._announced)
-        overrides = {}
-        for i, name in enumerate(self.names):
-            a = announced[name]
+        announced = self.present()
+        for i, m in enumerate(self.layout.modules):
+            a = announced[m.name]
             if int(a.get("index", -1)) != i:
-                raise StartupError(f"module {name} announced chain index {a.get('index')}, but "
+                raise StartupError(f"module {m.name} announced chain index {a.get('index')}, but "
                                    f"{self.layout.path} places it at {i}")
-            overrides[name] = a["type"]
+            if not _same_mount(_mount_of(a), m):
+                raise StartupError(f"module {m.name} announced the mounting {a.get('mount')}, but "
+                                   f"{self.layout.path} mounts it at xyz {list(m.mount_xyz)} m, rpy "
+                                   f"{list(m.mount_rpy)} rad")
+        self.assemble(self.layout)
+
+    def assemble(self, layout) -> None:
+        """The arm of ``layout`` with the module types the modules announced."""
+        announced = self.present()
+        overrides = {m.name: announced[m.name]["type"] for m in layout.modules}
         try:
-            self.cfg = load_arm_config(self.p["config"], module_types=overrides)
+            self.cfg = load_arm_config(layout.path, module_types=overrides)
         except ConfigError as exc:
             raise StartupError(f"cannot assemble the announced modules: {exc}") from None
-        if self.p["duration_s"] > 0:
-            self.cfg = self.cfg.with_duration(self.p["duration_s"])
-        self.controllers = {n: announced[n].get("controller", "?") for n in self.names}
+        self.set_modules([m.name for m in layout.modules])
+        self.controllers.update({n: announced[n].get("controller", "?") for n in self.names})
 
-    def wait_for_matching(self, deadline: float) -> None:
+    def wait_for_matching(self, deadline: float, timeout_name: str = "startup_timeout_s") -> None:
         rec = int(self.p["expected_recorders"])
         need = []
-        for i, name in enumerate(self.names):
+        live = [i for i, n in enumerate(self.names) if n not in self.lost]
+        for i in live:
+            name = self.names[i]
             need += [(self.pub_state[i], 1 + rec, f"{name}/state"), (self.pub_ref[i], 1 + rec, f"{name}/reference")]
         need += [(p, rec, n) for p, n in ((self.pub_clock, "/clock"), (self.pub_js, "/joint_states"),
                                           (self.pub_force, "/constraint_force"), (self.pub_ee, "/end_effector/actual"),
@@ -182,8 +285,13 @@ class PlantSimulator(Node):
                                           (self.pub_status, "/run_status"))]
         while True:
             short = [f"{n} ({p.get_subscription_count()}/{k})" for p, k, n in need if p.get_subscription_count() < k]
-            cmd_short = [f"{self.names[i]}/command" for i in range(len(self.names))
+            cmd_short = [f"{self.names[i]}/command" for i in live
                          if self.count_publishers(rc.module_topics(self.names[i])["command"]) < 1]
+            # the module's writer must have matched this node and the recorders (it says so)
+            cmd_short += [f"{self.names[i]}/command->({self._announced[self.names[i]].get('command_subscribers')}/"
+                          f"{1 + rec})" for i in live
+                          if "command_subscribers" in self._announced.get(self.names[i], {})
+                          and int(self._announced[self.names[i]]["command_subscribers"]) < 1 + rec]
             if rec > 0:  # the recorder's readers must have matched every publisher, or steps are lost
                 topics = rc.recorded_topics(self.names)
                 short += [f"recorder<-{t}" for t in topics if self._recorder_matched.get(t, 0) < 1]
@@ -191,8 +299,65 @@ class PlantSimulator(Node):
                 return
             if time.monotonic() >= deadline:
                 raise StartupError("subscribers/publishers not matched within "
-                                   f"{self.p['startup_timeout_s']:g} s: {', '.join(short + cmd_short)}")
+                                   f"{self.p[timeout_name]:g} s: {', '.join(short + cmd_short)}")
             self.spin_until(lambda: False, time.monotonic() + 0.02)
+
+    # ------------------------------------------------------------------ reconfiguration
+    def reconfigure(self, k: int, reason: str) -> None:
+        """Pause before step k, wait until the modules present form a known arm, re-assemble it
+        and start a new episode at step k from that arm's consistent initial state."""
+        t = k * self.core.h
+        serial0 = self._change_serial
+        scheduled = reason == "scheduled"
+        self.status("paused", {"t": f"{t:.6f}", "reason": reason, "episode": len(self.episodes) - 1})
+        self.get_logger().info(f"paused at t = {t:.4f} s ({reason}): waiting for the modules to form an arm")
+        print(f"paused {t:.6f}", flush=True)          # the runner's cue for a scheduled change
+        timeout = float(self.p["reconfigure_timeout_s"])
+        settle = float(self.p["settle_s"])
+        deadline = time.monotonic() + timeout
+
+        def ready():
+            if scheduled and self._change_serial == serial0:
+                return False
+            return (time.monotonic() - self._last_change >= settle
+                    and match_arrangement(self.present(), self.catalogue) is not None)
+        if not self.spin_until(ready, deadline):
+            present = self.present()
+            have = ", ".join(f"{n}@{a.get('index')} mount {a.get('mount')}" for n, a in sorted(present.items()))
+            raise ReconfigurationError(
+                f"paused at t = {t:.4f} s: within {timeout:g} s the modules present ({have or 'none'}) formed "
+                f"none of the known arms ({', '.join(c.name for c in self.catalogue)})")
+        layout = match_arrangement(self.present(), self.catalogue)
+        old = list(self.names)
+        for n in list(self.lost):
+            if n not in self.present():
+                del self.lost[n]
+        self.assemble(layout)
+        self.prepare()
+        self.wait_for_matching(time.monotonic() + timeout, "reconfigure_timeout_s")
+        self.begin_episode(k, f"re-assembled as {self.cfg.name} ({', '.join(self.names)}; was {', '.join(old)}): "
+                              f"{reason}")
+
+    def begin_episode(self, k: int, why: str) -> None:
+        ep = {"episode": len(self.episodes), "config": self.cfg.name, "config_path": str(self.cfg.path),
+              "modules": list(self.names), "start_step": k, "steps": 0,
+              "period_ns": self.core.period_ns,
+              "types": [m.type_name for m in self.cfg.modules],
+              "gear_ratios": [m.gear_ratio for m in self.cfg.modules],
+              "constraint": {"normal": list(self.cfg.constraint.normal), "offset": self.cfg.constraint.offset,
+                             "amplitude": self.cfg.constraint.amplitude, "omega": self.cfg.constraint.omega,
+                             "phase": self.cfg.constraint.phase, "ramp": self.cfg.constraint.ramp}}
+        self.episodes.append(ep)
+        self.k0 = k
+        self._plant_seen = 0
+        self._episode_serial = self._change_serial
+        if ep["episode"] > 0:
+            self.events_all.append(PlantEvent(k * self.core.h, "reconfigured", ",".join(self.names),
+                                              f"episode {ep['episode']}: {why}"))
+        self.get_logger().info(f"episode {ep['episode']} at t = {k * self.core.h:.4f} s: configuration "
+                               f"{self.cfg.name} ({', '.join(f'{n}:{m.type_name}' for n, m in zip(self.names, self.cfg.modules))})")
+        self.status("running", {"steps": self.total_steps, "mode": self.p["mode"], "episode": ep["episode"],
+                                "config": self.cfg.name})
 
     # ------------------------------------------------------------------ publishing
     def status(self, state: str, values: dict | None = None) -> None:
@@ -205,8 +370,12 @@ class PlantSimulator(Node):
         self.counts[topic] = self.counts.get(topic, 0) + n
 
     def publish_step(self, k_ns: int, meas, refs) -> None:
+        """Step k's clock, references and states. The reference's ``time_from_start`` is the
+        task time of the episode, (k - k0) h: 0 at an episode's first step."""
         stamp = self._stamp
         rc.ns_to_stamp(k_ns, stamp)
+        tau = self._tau
+        rc.ns_to_stamp(k_ns - self.k0 * self.core.period_ns, tau)
         if (k_ns // self.core.period_ns) % self._clock_every == 0:
             clock = Clock()
             clock.clock = stamp
@@ -217,6 +386,7 @@ class PlantSimulator(Node):
             tr = self._ref_msgs[i]
             tr.header.stamp = stamp
             pt = tr.points[0]
+            pt.time_from_start = tau
             pt.positions = [r.position]
             pt.velocities = [r.velocity]
             pt.accelerations = [r.acceleration]
@@ -260,17 +430,22 @@ class PlantSimulator(Node):
             self.pub_markers.publish(self.markers(stamp, row))
             self._count(rc.MARKERS)
         if k % self._diag_every == 0:
-            self.publish_diagnostics(stamp, row)
+            self.publish_diagnostics(stamp, k, row)
 
-    def publish_diagnostics(self, stamp, row: dict) -> None:
+    def publish_diagnostics(self, stamp, k: int, row: dict) -> None:
         arr = DiagnosticArray()
         arr.header.stamp = stamp
-        s = DiagnosticStatus(level=DiagnosticStatus.OK, name="plant_simulator/plant", hardware_id=self.cfg.name,
-                             message="running")
-        s.values = [KeyValue(key="sim_time_s", value=f"{row['t']:.3f}"),
+        lost = [n for n in self.names if n in self.lost]
+        s = DiagnosticStatus(level=DiagnosticStatus.OK if not lost else DiagnosticStatus.ERROR,
+                             name="plant_simulator/plant", hardware_id=self.cfg.name,
+                             message="running" if not lost else f"running without {', '.join(lost)}")
+        s.values = [KeyValue(key="sim_time_s", value=f"{k * self.core.h:.3f}"),
+                    KeyValue(key="episode", value=str(len(self.episodes) - 1)),
+                    KeyValue(key="episode_time_s", value=f"{row['t']:.3f}"),
                     KeyValue(key="constraint_force_n", value=f"{row['lambda']:.4f}"),
                     KeyValue(key="constraint_violation_m", value=f"{row['phi']:.3e}"),
-                    KeyValue(key="events", value=str(len(self.core.plant.events) + len(self.extra_events))),
+                    KeyValue(key="events", value=str(len(self.all_events()))),
+                    KeyValue(key="lost_modules", value=",".join(lost)),
                     KeyValue(key="mode", value=self.p["mode"])]
         arr.status = [s]
         self.pub_diag.publish(arr)
@@ -279,7 +454,8 @@ class PlantSimulator(Node):
     def publish_event(self, ev: PlantEvent) -> None:
         arr = DiagnosticArray()
         rc.ns_to_stamp(int(round(ev.t / self.core.h)) * self.core.period_ns, arr.header.stamp)
-        arr.status = [DiagnosticStatus(level=DiagnosticStatus.WARN, name=f"plant_simulator/{ev.kind}",
+        level = DiagnosticStatus.ERROR if ev.kind in ERROR_EVENTS else DiagnosticStatus.WARN
+        arr.status = [DiagnosticStatus(level=level, name=f"plant_simulator/{ev.kind}",
                                        hardware_id=ev.module, message=ev.detail)]
         self.pub_diag.publish(arr)
         self._count(rc.DIAGNOSTICS)
@@ -325,9 +501,11 @@ class PlantSimulator(Node):
 
     # ------------------------------------------------------------------ the run
     def prepare(self) -> None:
+        """A new plant (:class:`SimulationCore`) for ``self.cfg`` and this episode's messages."""
         self.core = SimulationCore(self.cfg)
-        self.extra_events: list[PlantEvent] = []
+        self._episode_plant.append((len(self.episodes), self.core.plant.events))
         self._stamp = Clock().clock
+        self._tau = Duration()
         self._normal = np.asarray(self.cfg.constraint.normal, dtype=float)
         self._state_msgs, self._ref_msgs = [], []
         for name in self.names:
@@ -352,78 +530,167 @@ class PlantSimulator(Node):
         self._vis_model, self._vis_data = arm.model, arm.model.createData()
         self._vis_joints, self._vis_ee = arm.link_joint_ids, arm.ee_frame
 
+    def all_events(self) -> list[PlantEvent]:
+        """Every event of the run, in the run's sim time (the plant's own are in episode time)."""
+        ev = list(self.events_all)
+        for e_idx, plant_events in self._episode_plant:
+            if e_idx >= len(self.episodes):
+                continue
+            t0 = self.episodes[e_idx]["start_step"] * self.core.h
+            ev += [PlantEvent(e.t + t0, e.kind, e.module, e.detail, e.count,
+                              None if e.t_end is None else e.t_end + t0) for e in plant_events]
+        return sorted(ev, key=lambda e: e.t)
+
     def run(self) -> dict:
-        steps = int(round(self.cfg.simulation.duration / self.core.h))
-        self.status("running", {"steps": steps, "mode": self.p["mode"]})
+        h = self.core.h
+        steps = self.total_steps
         fn = self._lockstep if self.p["mode"] == "lockstep" else self._realtime
         t0 = time.perf_counter()
-        result = fn(steps)
+        result = {"aborted": None}
+        k = 0
+        while True:
+            k, reason, aborted, stats = fn(k, steps)
+            result.update(stats)
+            self.episodes[-1]["steps"] = k - self.episodes[-1]["start_step"]
+            if aborted is not None:
+                result["aborted"] = aborted.as_dict()
+                break
+            if k >= steps:
+                break
+            try:
+                self.reconfigure(k, reason)
+            except ReconfigurationError as exc:
+                ev = PlantEvent(k * h, "reconfiguration_failed", ",".join(sorted(self.present())), str(exc))
+                self.events_all.append(ev)
+                self._events_flush()
+                result["aborted"] = ev.as_dict()
+                break
+        self._events_flush()
+        result["steps_done"] = k
         result["wall_time_s"] = time.perf_counter() - t0
         result["steps_per_s"] = result["steps_done"] / max(result["wall_time_s"], 1e-9)
         return result
 
-    def _events_flush(self, sent: int) -> int:
-        ev = self.core.plant.events + self.extra_events
-        while sent < len(ev):
-            self.publish_event(ev[sent])
-            sent += 1
-        return sent
+    def _events_flush(self) -> None:
+        ev = self.events_all
+        while self._node_events_sent < len(ev):
+            self.publish_event(ev[self._node_events_sent])
+            self._node_events_sent += 1
+        pe = self.core.plant.events
+        t0 = self.k0 * self.core.h
+        while self._plant_seen < len(pe):
+            e = pe[self._plant_seen]
+            self._plant_seen += 1
+            self.publish_event(PlantEvent(e.t + t0, e.kind, e.module, e.detail))
 
     def _progress(self, k: int, steps: int, last: list) -> None:
         if self.p["progress"] and time.monotonic() - last[0] > 0.1:
             last[0] = time.monotonic()
             print(f"progress {k * self.core.h:.3f} {steps * self.core.h:.3f}", flush=True)
 
-    def _lockstep(self, steps: int) -> dict:
-        """Step k: wait for every module's command stamped t_k, integrate, publish step k+1 at
-        once (so the modules compute while this node publishes step k's outputs)."""
+    def _pause_due(self, k: int) -> str | None:
+        """Why the arm pauses before step k: a planned re-assembly, or modules came or went."""
+        if self.pauses and k * self.core.h >= self.pauses[0] - 1e-9:
+            while self.pauses and k * self.core.h >= self.pauses[0] - 1e-9:
+                self.pauses.pop(0)
+            return "scheduled"
+        if self._change_serial != self._episode_serial:
+            return "modules changed"
+        return None
+
+    def _lose(self, i: int, t: float, why: str) -> None:
+        name = self.names[i]
+        self.lost[name] = self._announced.get(name, {}).get("instance", "")
+        self._lost_stamp[name] = self._cmd_stamp[i]
+        self.uncounted.add(rc.module_topics(name)["command"])
+        self.events_all.append(PlantEvent(t, "module_lost", name, f"{why}; policy {self.p['timeout_policy']} "
+                                          "until it answers again"))
+        self.get_logger().error(f"module {name} lost at t = {t:.4f} s: {why}")
+
+    def _rejoin_check(self, i: int, k_ns: int, t: float) -> bool:
+        """A lost module that answered this step, or whose restarted node answered any step since."""
+        name = self.names[i]
+        s = self._cmd_stamp[i]
+        restarted = self._announced.get(name, {}).get("instance", "") != self.lost[name]
+        if s == k_ns or (restarted and s > self._lost_stamp[name]):
+            del self.lost[name]
+            self.events_all.append(PlantEvent(t, "module_rejoined", name, "answers again" +
+                                              (" (restarted node)" if restarted else "")))
+            self.get_logger().info(f"module {name} rejoined at t = {t:.4f} s")
+            return s == k_ns
+        return False
+
+    def _lockstep(self, k: int, steps: int):
+        """Steps k.. of this episode: wait for every module's command stamped t_k, integrate,
+        publish step k+1 at once (so the modules compute while this node publishes step k's
+        outputs). Returns (next step, why it stopped, abort event, stats)."""
         core, n = self.core, len(self.names)
+        period_ns, k0 = core.period_ns, self.k0
         timeout = float(self.p["step_timeout_s"])
         brake = self.p["timeout_policy"] == "brake"
-        last_u = [0.0] * n
-        sent, last = 0, [0.0]
-        aborted = None
+        last_u = list(self._last_u.get(nm, 0.0) for nm in self.names)
+        last = [0.0]
         stamps = self._cmd_stamp
-        k = 0
-        if steps:
-            _, meas, refs = core.observe(0)
-            self.publish_step(0, meas, refs)
-        for k in range(steps):
-            k_ns = k * core.period_ns
-            self.spin_until(lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout)
+        names = self.names
+        if k >= steps:
+            return k, "end", None, {}
+        _, meas, refs = core.observe(k - k0)
+        self.publish_step(k * period_ns, meas, refs)
+        while k < steps:
+            k_ns = k * period_ns
+            t = k * core.h
+            present = self.present()
+            awaited = [i for i in range(n) if names[i] not in self.lost and names[i] in present]
+            if len(awaited) == n:
+                self.spin_until(lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout)
+            else:
+                self.spin_until(lambda: all(stamps[i] == k_ns for i in awaited), time.monotonic() + timeout)
             got = [s == k_ns for s in stamps]
+            late = [i for i in awaited if not got[i]]
+            if late:
+                self.events_all.append(PlantEvent(t, "lockstep_timeout", ",".join(names[i] for i in late),
+                                                  f"no command within {timeout:g} s; policy "
+                                                  f"{self.p['timeout_policy']}"))
+                for i in late:
+                    self._lose(i, t, f"no command for step k={k} within {timeout:g} s")
+            if len(awaited) != n:
+                for i in range(n):
+                    if names[i] in self.lost and i not in late and self._rejoin_check(i, k_ns, t):
+                        got[i] = True
             u = [self._cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
-            if not all(got):
-                late = [self.names[i] for i in range(n) if not got[i]]
-                self.extra_events.append(PlantEvent(core.time(k), "lockstep_timeout", ",".join(late),
-                                                    f"no command within {timeout:g} s; policy "
-                                                    f"{self.p['timeout_policy']}"))
             last_u = u
             try:
-                row = core.apply(k, u, meas)
+                row = core.apply(k - k0, u, meas)
             except SimulationAborted as exc:
-                aborted = exc.event
-                break
-            if k + 1 < steps:
-                _, meas, refs = core.observe(k + 1)
-                self.publish_step((k + 1) * core.period_ns, meas, refs)
-            self.publish_outputs(k, k_ns, row)
-            sent = self._events_flush(sent)
-            self._progress(k, steps, last)
-        self._events_flush(sent)
-        return {"steps_done": k + 1 if aborted is None else k, "aborted": aborted.as_dict() if aborted else None}
+                self._events_flush()
+                return k, "aborted", exc.event, {}
+            k += 1
+            reason = self._pause_due(k) if k < steps else None
+            if reason is None and k < steps:
+                _, meas, refs = core.observe(k - k0)
+                self.publish_step(k * period_ns, meas, refs)
+            self.publish_outputs(k - 1, k_ns, row)
+            self._events_flush()
+            self._progress(k - 1, steps, last)
+            if reason is not None:
+                self._last_u.update(zip(names, last_u))
+                return k, reason, None, {}
+        return k, "end", None, {}
 
-    def _realtime(self, steps: int) -> dict:
+    def _realtime(self, k: int, steps: int):
         core, n = self.core, len(self.names)
-        h = core.h
+        h, k0 = core.h, self.k0
         frac = float(self.p["realtime_deadline_fraction"])
-        missed = [0] * n
-        overruns = 0
-        sent, last = 0, [0.0]
-        aborted = None
+        timeout = float(self.p["step_timeout_s"])
+        missed = self._missed
+        last = [0.0]
         u = [0.0] * n
-        start = time.perf_counter() + 0.05
-        for k in range(steps):
+        names = self.names
+        last_cmd_wall = [time.perf_counter()] * n
+        seen = list(self._cmd_stamp)
+        start = time.perf_counter() + 0.05 - k * h
+        reason = "end"
+        while k < steps:
             tick = start + k * h
             now = time.perf_counter()
             if now < tick:
@@ -431,36 +698,50 @@ class PlantSimulator(Node):
                 while time.perf_counter() < tick:
                     pass
             elif now > tick + h:
-                overruns += 1
+                self._overruns += 1
             k_ns = k * core.period_ns
-            t, meas, refs = core.observe(k)
+            t, meas, refs = core.observe(k - k0)
             self._pub_wall[k_ns] = time.perf_counter()
             self._pub_wall.pop(k_ns - 1000 * core.period_ns, None)
             self.publish_step(k_ns, meas, refs)
             stamps = self._cmd_stamp
             self.spin_until(lambda: all(s == k_ns for s in stamps), tick + frac * h, clock=time.perf_counter)
+            now = time.perf_counter()
             for i in range(n):
                 if stamps[i] != k_ns:
-                    missed[i] += 1        # step k integrates with an older command
-                u[i] = self._cmd_u[i]     # the latest command, held
+                    missed[names[i]] = missed.get(names[i], 0) + 1   # step k integrates with an older command
+                if stamps[i] != seen[i]:
+                    seen[i] = stamps[i]
+                    last_cmd_wall[i] = now
+                    if names[i] in self.lost:
+                        self._rejoin_check(i, k_ns, k * h)
+                elif names[i] not in self.lost and now - last_cmd_wall[i] > timeout:
+                    self._lose(i, k * h, f"no command for {timeout:g} s")
+                u[i] = 0.0 if (names[i] in self.lost and self.p["timeout_policy"] == "brake") else self._cmd_u[i]
             try:
-                row = core.apply(k, list(u), meas)
+                row = core.apply(k - k0, list(u), meas)
             except SimulationAborted as exc:
-                aborted = exc.event
-                break
+                self._events_flush()
+                return k, "aborted", exc.event, self._realtime_stats()
             self.publish_outputs(k, k_ns, row)
-            sent = self._events_flush(sent)
+            self._events_flush()
             self._progress(k, steps, last)
+            k += 1
+            reason = self._pause_due(k) if k < steps else None
+            if reason is not None:
+                break
         # late commands of the last steps are still messages of the run: wait for the last one
-        last_ns = (k if aborted is None else k - 1) * core.period_ns
-        self.spin_until(lambda: all(s >= last_ns for s in self._cmd_stamp), time.monotonic() + 2.0)
+        last_ns = (k - 1) * core.period_ns
+        live = [i for i in range(n) if names[i] not in self.lost]
+        self.spin_until(lambda: all(self._cmd_stamp[i] >= last_ns for i in live), time.monotonic() + 2.0)
         self.spin_until(lambda: False, time.monotonic() + 0.02)
-        self._events_flush(sent)
-        out = {"steps_done": k + 1 if aborted is None else k, "aborted": aborted.as_dict() if aborted else None}
-        out.update(_latency_stats("", sum(self.latencies, []), sum(missed)))
-        for i, name in enumerate(self.names):
-            out.update(_latency_stats(f"{name}.", self.latencies[i], missed[i]))
-        out["overruns"] = overruns
+        return k, reason or "end", None, self._realtime_stats()
+
+    def _realtime_stats(self) -> dict:
+        out = _latency_stats("", sum(self.latency_by_name.values(), []), sum(self._missed.values()))
+        for name, lat in self.latency_by_name.items():
+            out.update(_latency_stats(f"{name}.", lat, self._missed.get(name, 0)))
+        out["overruns"] = self._overruns
         return out
 
     def flush_publishers(self, timeout_s: float) -> None:
@@ -469,21 +750,22 @@ class PlantSimulator(Node):
         from rclpy.duration import Duration as RclDuration
         end = time.monotonic() + timeout_s
         pubs = [self.pub_clock, self.pub_js, self.pub_force, self.pub_ee, self.pub_ee_ref, self.pub_diag,
-                self.pub_markers, self.pub_status] + self.pub_state + self.pub_ref
+                self.pub_markers, self.pub_status] + [p for io in self._module_io.values() for p in io]
         for p in pubs:
             left = max(0.0, end - time.monotonic())
             if not p.wait_for_all_acked(RclDuration(seconds=left)):
                 self.get_logger().warning(f"{p.topic_name}: not every message acknowledged within {timeout_s:g} s")
 
     def finish(self, result: dict) -> None:
-        events = [e.as_dict() for e in sorted(self.core.plant.events + self.extra_events, key=lambda e: e.t)]
-        values = {"steps": result["steps_done"], "mode": self.p["mode"], "config": self.cfg.name,
-                  "events": json.dumps(events)}
+        events = [e.as_dict() for e in self.all_events()]
+        values = {"steps": result["steps_done"], "mode": self.p["mode"], "config": self.episodes[0]["config"],
+                  "events": json.dumps(events), "episodes": json.dumps(self.episodes)}
         values.update({k: v for k, v in result.items() if k not in ("steps_done", "aborted")})
         if result.get("aborted"):
             values["aborted"] = json.dumps(result["aborted"])
-        values.update({f"count:{t}": c for t, c in self.counts.items()})
+        values.update({f"count:{t}": c for t, c in self.counts.items() if t not in self.uncounted})
         values["controllers"] = json.dumps(self.controllers)
+        values["lost_modules"] = ",".join(sorted(self.lost))
         self.status("finished" if not result.get("aborted") else "failed", values)
 
 
@@ -522,9 +804,10 @@ def main(args=None) -> int:
         node.wait_for_modules(deadline)
         node.prepare()
         node.wait_for_matching(deadline)
-        node.get_logger().info(f"configuration {node.cfg.name}: {len(node.names)} modules "
-                               f"({', '.join(f'{n}:{m.type_name}' for n, m in zip(node.names, node.cfg.modules))}), "
-                               f"mode {node.p['mode']}, {node.cfg.simulation.duration:g} s")
+        duration = float(node.p["duration_s"]) or node.cfg.simulation.duration
+        node.total_steps = int(round(duration / node.core.h))
+        node.get_logger().info(f"mode {node.p['mode']}, {duration:g} s")
+        node.begin_episode(0, "start")
         result = node.run()
         node.finish(result)
         node.get_logger().info(f"finished {result['steps_done']} steps at {result['steps_per_s']:.0f} steps/s")
