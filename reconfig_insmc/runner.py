@@ -320,7 +320,7 @@ def module_changes(old: ArmConfig, new: ArmConfig, controller: str) -> tuple[lis
 
 def run(config: str, controller: str, duration: float | None, mode: str, out: Path,
         domain_id: int | None = None, step_timeout: float = 2.0, startup_timeout: float = 90.0,
-        quiet: bool = False, overwrite: bool = False, schedule: str = "") -> dict:
+        quiet: bool = False, overwrite: bool = False, schedule: str = "", timeout_policy: str = "hold") -> dict:
     """One distributed run into ``out``; returns its metrics. Raises RunError, ConfigError.
 
     ``schedule`` ("4:c3,8:a"): at those sim times the simulator pauses and the runner stops and
@@ -348,7 +348,7 @@ def run(config: str, controller: str, duration: float | None, mode: str, out: Pa
     previous = {sig: signal.signal(sig, _raise_stopped) for sig in stops} if main else {}
     try:
         return _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_timeout, quiet, meta,
-                    changes)
+                    changes, timeout_policy)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -361,7 +361,7 @@ def params_file(out: Path, module: str, cfg: ArmConfig | None = None) -> Path:
 
 
 def _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_timeout, quiet, meta,
-         changes) -> dict:
+         changes, timeout_policy) -> dict:
     with DomainLease(domain_id) as lease:
         sup = Supervisor(ros_environment(lease.domain_id), out / "logs")
         progress = Progress(f"{cfg.name}/{controller}/{mode}") if not quiet else None
@@ -391,7 +391,7 @@ def _run(cfg, controller, duration, mode, out, domain_id, step_timeout, startup_
                 start_module(m.name, params_file(out, m.name))
             sim_args = ["-p", f"config:={cfg.path}", "-p", f"mode:={mode}", "-p", f"duration_s:={duration}",
                         "-p", f"step_timeout_s:={step_timeout}", "-p", f"startup_timeout_s:={startup_timeout}",
-                        "-p", "progress:=true"]
+                        "-p", "progress:=true", "-p", f"timeout_policy:={timeout_policy}"]
             if changes:
                 sim_args += ["-p", "configs:=[" + ",".join(f"'{c.cfg.path}'" for c in changes) + "]",
                              "-p", "pause_at_s:=[" + ",".join(repr(float(c.t)) for c in changes) + "]"]

@@ -50,10 +50,14 @@ def _silent_module_run(tmp_path, policy, domain_id):
 @pytest.mark.parametrize("policy,held", [("hold", EFFORT), ("brake", 0.0)])
 def test_a_silent_module_fires_the_timeout_policy_as_an_event(tmp_path, policy, held):
     events, applied = _silent_module_run(tmp_path, policy, 141 if policy == "hold" else 142)
+    # the first step without an answer times out and the module is lost: the simulator waits
+    # no more for it, and applies the policy until it answers again
     timeouts = [e for e in events if e["kind"] == "lockstep_timeout"]
-    assert len(timeouts) == STEPS - ANSWERED
-    assert all(e["module"] == "joint2" and policy in e["detail"] for e in timeouts)
-    assert timeouts[0]["t"] == pytest.approx(ANSWERED * 1e-3)
+    lost = [e for e in events if e["kind"] == "module_lost"]
+    assert len(timeouts) == 1 and len(lost) == 1, events
+    assert timeouts[0]["module"] == "joint2" and policy in timeouts[0]["detail"]
+    assert lost[0]["module"] == "joint2" and policy in lost[0]["detail"]
+    assert timeouts[0]["t"] == pytest.approx(ANSWERED * 1e-3) and lost[0]["t"] == timeouts[0]["t"]
     assert len(applied) == STEPS
     np.testing.assert_array_equal(applied[:ANSWERED], EFFORT)      # joint2's motor torque, answered steps
     np.testing.assert_array_equal(applied[ANSWERED:], held)         # then the policy

@@ -43,7 +43,6 @@ from reconfig_insmc import ros_common  # noqa: E402
 from reconfig_insmc.config import load_arm_config  # noqa: E402
 from reconfig_insmc.experiments import metrics_for  # noqa: E402
 from reconfig_insmc.mcap_analysis import arrays_from_mcap  # noqa: E402
-from reconfig_insmc.mcap_io import recover_mcap  # noqa: E402
 from reconfig_insmc.runner import (DomainLease, RunError, Supervisor, run, run_meta_for,  # noqa: E402
                                    ros_environment, write_module_params)
 from reconfig_insmc.simulation import load_timeseries, simulate  # noqa: E402
@@ -537,76 +536,7 @@ def test_cli_bad_config_path_is_one_error_line(tmp_path):
     assert node_processes(did) == []
 
 
-def test_killed_module_is_named_and_recording_stays_readable(tmp_path):
-    did = free_domain()
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "reconfig_insmc.cli", "run", "--config", "a", "--controller", "insmc",
-           "--duration", "20", "--step-timeout", "0.5", "--domain-id", str(did), "--out", str(out)]
-    so, se = tmp_path / "cli.out", tmp_path / "cli.err"
-    with open(so, "w") as fo, open(se, "w") as fe:
-        cli = subprocess.Popen(cmd, cwd=ROOT, env=cli_env(), stdout=fo, stderr=fe, stdin=subprocess.DEVNULL)
-
-    def logs():
-        return (f"--- cli stdout:\n{read(so)}\n--- cli stderr:\n{read(se)}\n"
-                + "\n".join(f"--- {p.name}:\n{read(p)}" for p in sorted((out / "logs").glob("*.log"))))
-
-    killed = None
-    try:
-        # the simulator logs its configuration line once every publisher is matched, just before step 0
-        wait_until(lambda: "configuration A:" in read(out / "logs" / "plant_simulator.log"), 120,
-                   "the simulator to start stepping", cli, logs)
-        time.sleep(2.0)  # a few seconds into the 20 s run
-        assert cli.poll() is None, logs()
-        target = [pid for pid, c in node_processes(did)
-                  if "reconfig_insmc.nodes.module_controller" in c and "__ns:=/joint2" in c]
-        assert len(target) == 1, node_processes(did)
-        killed = target[0]
-        os.kill(killed, signal.SIGKILL)
-        try:
-            rc = cli.wait(timeout=120)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"the CLI did not exit after the kill\n{logs()}") from None
-    finally:
-        if cli.poll() is None:  # SIGINT lets the runner stop its processes; then by PID
-            cli.send_signal(signal.SIGINT)
-            try:
-                cli.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                cli.kill()
-                cli.wait(timeout=10)
-        left = leftovers_killed(did)
-    err = read(se)
-    assert rc != 0, logs()
-    assert "Traceback" not in err, err
-    assert "joint2" in err and "killed" in err and "SIGKILL" in err and f"pid {killed}" in err, err
-    assert left == [], f"node processes of domain {did} left after the failed run: {left}"
-    assert not (out / "metrics.json").exists()
-
-    bag = out / "run.mcap"
-    assert bag.exists(), logs()
-    try:
-        with open(bag, "rb") as f:
-            make_reader(f).get_summary()
-    except Exception:  # noqa: BLE001 - not closed: salvage what is complete
-        recover_mcap(bag)
-    cmds: list = []
-    states: list = []
-    with open(bag, "rb") as f:
-        reader = make_reader(f)
-        assert reader.get_header().profile == "ros2"
-        assert reader.get_summary() is not None
-        for schema, ch, m in reader.iter_messages(topics=["/joint2/command", "/joint2/state"]):
-            msg = STORE.deserialize_cdr(m.data, schema.name)
-            (cmds if ch.topic == "/joint2/command" else states).append(msg)
-    stamps = sorted(_stamp_ns("", c) for c in cmds)
-    assert len(stamps) >= 10, f"only {len(stamps)} /joint2/command messages before the kill\n{logs()}"
-    assert stamps == [k * 1_000_000 for k in range(len(stamps))]  # no step lost before the kill
-    assert len(states) >= len(stamps) and len(stamps) < 20_000  # the run stopped early
-    # the commands before the kill are those of the in-process run
-    ref, _, _ = reference("a", "insmc", DURATION)
-    u = {_stamp_ns("", c): c.effort[0] for c in cmds}
-    n = min(len(stamps), STEPS)
-    assert [u[k * 1_000_000] for k in range(n)] == list(ref["u"][:n, 1])
+# a killed module: test_reconfiguration.py (it is lost, the run goes on, a restarted node rejoins)
 
 
 # --------------------------------------------------------------------------- 5. realtime

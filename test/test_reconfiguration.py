@@ -1,0 +1,313 @@
+"""Live reconfiguration and module faults, through the real nodes.
+
+* planned: ``run --schedule`` re-assembles A -> C3 -> A (2 -> 3 -> 2 modules) and A -> B (the same
+  modules re-mounted). Every episode must equal a fresh in-process run of its configuration, bit
+  for bit: that holds only if the simulator restarts the plant from the configuration's
+  consistent initial state and every module's integral states restart from z(0) = -e(0);
+* live: a module node started for a new place while the run goes on, then stopped (SIGINT);
+* a fault: a module SIGKILLed mid-run is lost (timeout policy, event, diagnostics), the run
+  finishes with a complete recording, and a node restarted for that place rejoins.
+
+The pure parts (matching announcements to arm descriptions, schedules, which nodes change) are
+tested without ROS at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from mcap.reader import make_reader  # noqa: E402
+
+from test_ros_system import (BITWISE, ROOT, SESSION, SESSION_VAR, cli_env, free_domain,  # noqa: E402
+                             leftovers_killed, node_processes, read, wait_until)
+from reconfig_insmc import ros_common as rc  # noqa: E402
+from reconfig_insmc.config import load_arm_config  # noqa: E402
+from reconfig_insmc.mcap_analysis import arrays_from_mcap, episodes  # noqa: E402
+from reconfig_insmc.mcap_io import read_messages  # noqa: E402
+from reconfig_insmc.runner import (ScheduleError, module_changes, parse_schedule, run,  # noqa: E402
+                                   write_module_params)
+from reconfig_insmc.simulation import simulate  # noqa: E402
+
+pytestmark = pytest.mark.ros
+EPISODE = 0.3                     # s of sim time per episode
+
+
+@pytest.fixture(scope="module", autouse=True)
+def session_mark():
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(SESSION_VAR, SESSION)
+        yield
+
+
+def _run_schedule(out, schedule: str, duration: float) -> dict:
+    did = free_domain()
+    try:
+        return run("a", "insmc", duration, "lockstep", out, domain_id=did, quiet=True, schedule=schedule,
+                   step_timeout=10.0)
+    finally:
+        assert leftovers_killed(did) == []
+
+
+def _assert_episode_equals_fresh_run(bag, i: int, config: str, t0: float) -> None:
+    got, meta, _ = arrays_from_mcap(bag, episode=i)
+    ref, _, counters = simulate(load_arm_config(config), "insmc", EPISODE)
+    steps = counters["control_steps"]
+    assert meta["config"] == load_arm_config(config).name
+    np.testing.assert_allclose(got["t"] - t0, ref["t"], rtol=0, atol=1e-9)
+    for key in BITWISE:
+        a, b = np.asarray(got[key]), np.asarray(ref[key])
+        assert a.shape == b.shape and a.shape[0] == steps, f"episode {i}: {key}: {a.shape} != {b.shape}"
+        if not np.array_equal(a, b):
+            bad = tuple(np.argwhere(~(a == b))[0])
+            raise AssertionError(f"episode {i} ({config}): {key} differs first at {bad}: ros {a[bad]!r}, "
+                                 f"fresh in-process run {b[bad]!r}")
+
+
+@pytest.fixture(scope="module")
+def two_three_two(tmp_path_factory):
+    out = tmp_path_factory.mktemp("a_c3_a")
+    metrics = _run_schedule(out, f"{EPISODE}:c3,{2 * EPISODE}:a", 3 * EPISODE)
+    return out, metrics
+
+
+def test_schedule_two_three_two_gives_three_episodes(two_three_two):
+    out, metrics = two_three_two
+    eps = episodes(out / "run.mcap")
+    assert [e["config"] for e in eps] == ["A", "C3", "A"]
+    assert [e["start_step"] for e in eps] == [0, 300, 600] and [e["steps"] for e in eps] == [300, 300, 300]
+    assert [e["modules"] for e in eps] == [["joint1", "joint2"], ["joint1", "joint2", "joint3"],
+                                           ["joint1", "joint2"]]
+    recon = [e for e in metrics["events"] if e["kind"] == "reconfigured"]
+    assert [round(e["t"], 6) for e in recon] == [EPISODE, 2 * EPISODE]
+    assert [m["config"] for m in metrics["episodes"]] == ["A", "C3", "A"]
+    assert (out / "fig_reconfiguration.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("i,config", [(0, "a"), (1, "c3"), (2, "a")])
+def test_each_episode_equals_a_fresh_run_of_its_configuration(two_three_two, i, config):
+    out, _ = two_three_two
+    _assert_episode_equals_fresh_run(out / "run.mcap", i, config, i * EPISODE)
+
+
+def test_the_added_module_is_recorded_in_its_episode_only_and_leaves(two_three_two):
+    out, _ = two_three_two
+    bag = out / "run.mcap"
+    stamps = [rc.stamp_to_ns(m.header.stamp) for _, _, _, m in read_messages(bag, topics=["/joint3/state"])]
+    assert len(stamps) == 300 and min(stamps) == 300_000_000 and max(stamps) == 599_000_000
+    cmds = [rc.stamp_to_ns(m.header.stamp) for _, _, _, m in read_messages(bag, topics=["/joint3/command"])]
+    assert cmds == stamps
+    ann = [(m.name, m.message) for _, _, _, m in read_messages(bag, topics=[rc.MODULES])]
+    assert ("joint3", "leaving") in ann
+    # every announcement carries the node's parameters: the recording says what each module ran
+    last = [m for _, _, _, m in read_messages(bag, topics=[rc.MODULES]) if m.name == "joint3"][-1]
+    params = {kv.key[len("param:"):]: json.loads(kv.value) for kv in last.values if kv.key.startswith("param:")}
+    assert params["index"] == 2 and params["insmc.k1"] == 60.0
+
+
+def test_a_to_b_remounts_the_same_modules(tmp_path):
+    out = tmp_path / "a_b"
+    metrics = _run_schedule(out, f"{EPISODE}:b", 2 * EPISODE)
+    assert [m["config"] for m in metrics["episodes"]] == ["A", "B"]
+    _assert_episode_equals_fresh_run(out / "run.mcap", 1, "b", EPISODE)
+    logs = {p.name for p in (out / "logs").glob("*.log")}
+    assert {"module_joint1@B.log", "module_joint2@B.log"} <= logs, logs   # both nodes were restarted
+    left = [(m.name, m.message) for _, _, _, m in read_messages(out / "run.mcap", topics=[rc.MODULES])]
+    assert ("joint1", "leaving") in left and ("joint2", "leaving") in left
+
+
+# --------------------------------------------------------------------------- live, by hand
+def _module_cmd(params, name: str) -> list[str]:
+    return [sys.executable, "-m", "reconfig_insmc.nodes.module_controller", "--ros-args", "-r", f"__ns:=/{name}",
+            "-r", "__node:=controller", "--params-file", str(params)]
+
+
+def _node_env(did: int) -> dict:
+    env = cli_env()
+    env.update(ROS_DOMAIN_ID=str(did), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.pop(rc.SUPERVISOR_ENV, None)
+    return env
+
+
+class _Cli:
+    def __init__(self, tmp_path, args: list[str]):
+        self.out = tmp_path / "run"
+        self.so, self.se = tmp_path / "cli.out", tmp_path / "cli.err"
+        with open(self.so, "w") as fo, open(self.se, "w") as fe:
+            self.p = subprocess.Popen([sys.executable, "-m", "reconfig_insmc.cli", "run", *args, "--out", str(self.out)],
+                                      cwd=ROOT, env=cli_env(), stdout=fo, stderr=fe, stdin=subprocess.DEVNULL)
+
+    def sim_log(self) -> str:
+        return read(self.out / "logs" / "plant_simulator.log")
+
+    def logs(self) -> str:
+        return (f"--- cli stdout:\n{read(self.so)}\n--- cli stderr:\n{read(self.se)}\n"
+                + "\n".join(f"--- {p.name}:\n{read(p)}" for p in sorted((self.out / "logs").glob("*.log"))))
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(timeout=10)
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def test_starting_and_stopping_a_module_node_reconfigures_the_running_arm(tmp_path):
+    did = free_domain()
+    params = tmp_path / "joint3.yaml"
+    write_module_params(load_arm_config("c3"), "insmc", params, only="joint3")
+    cli = _Cli(tmp_path, ["--config", "a", "--controller", "insmc", "--duration", "8", "--domain-id", str(did)])
+    extra = None
+    try:
+        wait_until(lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs)
+        extra = subprocess.Popen(_module_cmd(params, "joint3"), cwd=ROOT, env=_node_env(did),
+                                 stdout=open(tmp_path / "joint3.log", "w"), stderr=subprocess.STDOUT)
+        wait_until(lambda: "episode 1 at" in cli.sim_log(), 120, "the arm re-assembled with joint3", cli.p, cli.logs)
+        time.sleep(1.0)
+        _stop(extra)                       # SIGINT: the node announces 'leaving' and exits 0
+        assert extra.returncode == 0, read(tmp_path / "joint3.log")
+        wait_until(lambda: "episode 2 at" in cli.sim_log(), 120, "the arm re-assembled without joint3", cli.p, cli.logs)
+        code = cli.p.wait(timeout=300)
+    finally:
+        if extra is not None:
+            _stop(extra)
+        cli.stop()
+        left = leftovers_killed(did)
+    assert code == 0, cli.logs()
+    assert left == []
+    bag = cli.out / "run.mcap"
+    eps = episodes(bag)
+    assert [e["config"] for e in eps] == ["A", "C3", "A"], eps
+    metrics = json.loads((cli.out / "metrics.json").read_text())
+    recon = [e for e in metrics["events"] if e["kind"] == "reconfigured"]
+    assert len(recon) == 2 and all("modules changed" in e["detail"] for e in recon)
+    # the recorder was told of joint1 and joint2 only: it picked joint3 up from its announcement
+    j3 = [rc.stamp_to_ns(m.header.stamp) for _, _, _, m in read_messages(bag, topics=["/joint3/state"])]
+    start, steps = eps[1]["start_step"], eps[1]["steps"]
+    assert len(j3) == steps and j3[0] == start * 1_000_000 and steps > 100
+
+
+# --------------------------------------------------------------------------- a killed module
+def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_path):
+    did = free_domain()
+    cli = _Cli(tmp_path, ["--config", "a", "--controller", "insmc", "--duration", "4", "--step-timeout", "0.5",
+                          "--domain-id", str(did)])
+    restarted = None
+    killed = None
+    try:
+        wait_until(lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs)
+        time.sleep(1.0)
+        target = [pid for pid, c in node_processes(did)
+                  if "reconfig_insmc.nodes.module_controller" in c and "__ns:=/joint2" in c]
+        assert len(target) == 1, node_processes(did)
+        killed = target[0]
+        os.kill(killed, signal.SIGKILL)
+        wait_until(lambda: "module joint2 lost" in cli.sim_log(), 60, "the simulator to notice", cli.p, cli.logs)
+        restarted = subprocess.Popen(_module_cmd(cli.out / "params" / "joint2.yaml", "joint2"), cwd=ROOT,
+                                     env=_node_env(did), stdout=open(tmp_path / "joint2.log", "w"),
+                                     stderr=subprocess.STDOUT)
+        code = cli.p.wait(timeout=300)
+    finally:
+        if restarted is not None:
+            _stop(restarted)
+        cli.stop()
+        left = leftovers_killed(did)
+    err = read(cli.se)
+    assert code == 1, cli.logs()             # finished, with a fault
+    assert "Traceback" not in err, err
+    assert "joint2" in err and "SIGKILL" in err and f"pid {killed}" in err, err
+    assert left == []
+    bag = cli.out / "run.mcap"
+    with open(bag, "rb") as f:
+        assert make_reader(f).get_summary() is not None          # closed, not salvaged
+    metrics = json.loads((cli.out / "metrics.json").read_text())
+    kinds = [(e["kind"], e["module"]) for e in metrics["events"]]
+    assert ("lockstep_timeout", "joint2") in kinds and ("module_lost", "joint2") in kinds, kinds
+    if ("module_rejoined", "joint2") not in kinds:
+        aborted = [e for e in metrics["events"] if e["kind"] in ("hd_overload", "torque_limit", "non_finite_state")]
+        raise AssertionError(f"joint2 did not rejoin; events {kinds}; plant {aborted}\n{cli.logs()}")
+    lost = next(e["t"] for e in metrics["events"] if e["kind"] == "module_lost")
+    back = next(e["t"] for e in metrics["events"] if e["kind"] == "module_rejoined")
+    assert lost < back
+    # the whole run is recorded: one state per step for every module, all 4000 steps
+    states = [rc.stamp_to_ns(m.header.stamp) for _, _, _, m in read_messages(bag, topics=["/joint2/state"])]
+    assert states == [k * 1_000_000 for k in range(4000)]
+    # while lost, the plant applied the held command; after the rejoin, the new node's commands
+    js = [(rc.stamp_to_ns(m.header.stamp), m.effort[3]) for _, _, _, m in read_messages(bag, topics=[rc.JOINT_STATES])]
+    k_lost = int(round(lost * 1000))
+    held = [u for s, u in js if k_lost * 1_000_000 <= s < int(round(back * 1000)) * 1_000_000]
+    assert len(held) > 10 and len(set(held)) == 1, "the hold policy keeps one torque while the module is lost"
+    cmds = {rc.stamp_to_ns(m.header.stamp): m.effort[0] for _, _, _, m in read_messages(bag, topics=["/joint2/command"])}
+    after = [(s, u) for s, u in js if s > int(round(back * 1000)) * 1_000_000]
+    assert after and all(cmds.get(s) == u for s, u in after), "after the rejoin the plant applies joint2's commands"
+    # before the kill, joint2's commands are those of the in-process run
+    ref, _, _ = simulate(load_arm_config("a"), "insmc", lost)
+    before = [cmds[k * 1_000_000] for k in range(k_lost)]
+    assert before == list(ref["u"][:k_lost, 1])
+    diags = [s for _, _, _, m in read_messages(bag, topics=[rc.DIAGNOSTICS]) for s in m.status]
+    from diagnostic_msgs.msg import DiagnosticStatus
+    assert any(s.name == "plant_simulator/module_lost" and s.hardware_id == "joint2"
+               and s.level == DiagnosticStatus.ERROR for s in diags), [s.name for s in diags]
+
+
+# --------------------------------------------------------------------------- pure parts
+def _announce(cfg):
+    return {m.name: {"index": str(i), "mount": json.dumps({"xyz_m": list(m.mount_xyz), "rpy_rad": list(m.mount_rpy)}),
+                     "type": m.type_name, "state": "module announcement"} for i, m in enumerate(cfg.modules)}
+
+
+def test_announcements_pick_the_arm_description():
+    from reconfig_insmc.nodes.plant_simulator import match_arrangement
+    cat = [load_arm_config(c) for c in ("a", "b", "c3")]
+    for cfg in cat:
+        assert match_arrangement(_announce(cfg), cat) is cfg
+    mixed = _announce(cat[0])
+    mixed["joint1"] = _announce(cat[1])["joint1"]          # joint1 re-mounted as in B, joint2 not yet
+    assert match_arrangement(mixed, cat) is None
+    only_one = {"joint1": _announce(cat[0])["joint1"]}
+    assert match_arrangement(only_one, cat) is None
+    wrong_place = _announce(cat[0])
+    wrong_place["joint2"] = dict(wrong_place["joint2"], index="0")
+    assert match_arrangement(wrong_place, cat) is None
+
+
+def test_which_nodes_change():
+    a, b, c3 = (load_arm_config(c) for c in ("a", "b", "c3"))
+    assert module_changes(a, c3, "insmc") == ([], ["joint3"])
+    assert module_changes(c3, a, "insmc") == (["joint3"], [])
+    assert module_changes(a, b, "insmc") == (["joint1", "joint2"], ["joint1", "joint2"])
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("4", "expected TIME:CONFIG"), ("x:c3", "not a time"), ("0:c3", "times must increase"),
+    ("12:c3", "inside the run"), ("4:c3,3:a", "times must increase"), ("4:nope", "nope"),
+    ("4:a", "already A"), ("4.0005:c3", "multiple of the control period")])
+def test_bad_schedules_name_the_entry(text, needle):
+    with pytest.raises(ScheduleError, match=needle):
+        parse_schedule(text, load_arm_config("a"), 10.0)
+
+
+def test_schedule_parses():
+    ch = parse_schedule("4:c3, 8:a", load_arm_config("a"), 10.0)
+    assert [(c.t, c.cfg.name) for c in ch] == [(4.0, "C3"), (8.0, "A")]
