@@ -18,6 +18,13 @@ class UserError(Exception):
     """An error of the user's input: printed without a traceback, exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with errors in the package's format: one line ``error: ...``, exit 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def _positive_float(text: str) -> float:
     try:
         v = float(text)
@@ -61,6 +68,9 @@ def cmd_simulate(args) -> int:
     from .experiments import simulate_to
     cfg = _load(args.config)
     duration = args.duration if args.duration is not None else cfg.simulation.duration
+    if duration < cfg.simulation.control_period:
+        raise UserError(f"--duration {duration:g} s is shorter than one control period of {cfg.path} "
+                        f"({cfg.simulation.control_period:g} s)")
     out = _writable_dir(args.out)
     m = simulate_to(out, cfg, args.controller, duration, progress=_progress_printer(f"{cfg.name}/{args.controller}"))
     if sys.stderr.isatty():
@@ -102,21 +112,28 @@ def cmd_report(args) -> int:
 
 def cmd_run(args) -> int:
     from .config import ConfigError
-    from .runner import RunError, run
+    from .runner import RunError, ScheduleError, run
     out = _writable_dir(args.out)
     try:
         m = run(args.config, args.controller, args.duration, args.mode, out, domain_id=args.domain_id,
-                step_timeout=args.step_timeout, overwrite=args.overwrite)
-    except ConfigError as exc:
+                step_timeout=args.step_timeout, overwrite=args.overwrite, schedule=args.schedule or "",
+                timeout_policy=args.timeout_policy)
+    except (ConfigError, ScheduleError) as exc:
         raise UserError(str(exc)) from None
     except RunError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    _print_summary(m)
+    for ep in m.get("episodes", [m]):
+        if "episode" in ep:
+            print(f"episode {ep['episode']} from t = {ep['start_s']:g} s:")
+        _print_summary(ep)
     ros = m.get("ros", {})
     print(f"  {ros.get('steps_per_s', float('nan')):.0f} steps/s ({m['mode']}), ROS_DOMAIN_ID {m['domain_id']}")
-    print(f"wrote {out / 'run.mcap'}, {out / 'metadata.yaml'} and {out / 'metrics.json'}")
-    return 1 if m.get("aborted") else 0
+    print(f"wrote {out / 'run.mcap'}, {out / 'metadata.yaml'} and {out / 'metrics.json'}"
+          + (f", {out / 'fig_reconfiguration.png'}" if "episodes" in m else ""))
+    for text in m.get("faults", []):
+        print(f"error: the run finished with a fault: {text}", file=sys.stderr)
+    return 1 if m.get("aborted") or m.get("faults") else 0
 
 
 def cmd_plot(args) -> int:
@@ -151,8 +168,116 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def cmd_info(args) -> int:
+    import json
+
+    from .bag_tools import BagToolsError, format_info, format_recover, inspect_recording, recover_recording
+    target = args.file
+    try:
+        if args.recover:
+            result = recover_recording(args.file)
+            print(format_recover(result, args.file), file=sys.stderr if args.json else sys.stdout, flush=True)
+            target = result["file"]
+        info = inspect_recording(target)
+    except BagToolsError as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:  # e.g. no space left while recovering: not the user's input
+        print(f"error: {args.file}: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(format_info(info))
+    if info["cut_short"]:
+        lost = info["size_bytes"] - info["readable_bytes"]
+        print(f"warning: {info['file']} was cut short: the counts cover its {info['chunk_count']} complete "
+              f"chunk(s)" + (f"; the last {lost} bytes could not be read" if lost > 0 else "")
+              + f" ({info.get('stopped_by')})", file=sys.stderr)
+    return 0
+
+
+def cmd_recover(args) -> int:
+    from .bag_tools import BagToolsError, format_recover, recover_recording
+    try:
+        result = recover_recording(args.file, args.out)
+    except BagToolsError as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:
+        print(f"error: {args.file}: {exc}", file=sys.stderr)
+        return 1
+    print(format_recover(result, args.file))
+    return 0
+
+
+def _replay_number(option: str, text: str, cast, low: float, low_ok: bool, high: float | None = None,
+                   note: str = ""):
+    try:
+        v = cast(text)
+    except (TypeError, ValueError):
+        raise UserError(f"{option}: not {'a whole' if cast is int else 'a'} number: {text!r}") from None
+    if not math.isfinite(v) or v < low or (v == low and not low_ok) or (high is not None and v > high):
+        bound = f">= {low:g}" if low_ok else f"> {low:g}"
+        if high is not None:
+            bound += f" and <= {high:g}"
+        raise UserError(f"{option} must be {bound}{note}, got {text!r}")
+    return v
+
+
+def _replay_verify(path: Path, args) -> int:
+    """``replay --verify``: implemented by reconfig_insmc.verify (imported only when asked for)."""
+    import importlib
+    name = f"{__package__ or 'reconfig_insmc'}.verify"
+    try:
+        verify = importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name != name:
+            raise
+        raise UserError("--verify is not available") from None
+    fn = getattr(verify, "verify_recording", None)
+    if fn is None:
+        raise UserError("--verify is not available")
+    code = fn(path, args)
+    return 0 if code is None else int(code)
+
+
+def cmd_replay(args) -> int:
+    import os
+    path = Path(args.file)
+    if args.verify:
+        return _replay_verify(path, args)
+    rate = _replay_number("--rate", args.rate, float, 0.0, True, note=" (0 = as fast as possible)")
+    wait_for = _replay_number("--wait-for-subscribers", args.wait_for_subscribers, int, 0, True)
+    wait_timeout = _replay_number("--wait-timeout", args.wait_timeout, float, 0.0, False)
+    domain = None if args.domain_id is None else _replay_number("--domain-id", args.domain_id, int, 0, True, 232)
+    from .replay import ReplayError, replay_topics
+    try:  # the recording and the topic names, before ROS starts
+        replay_topics(path, args.topics)
+    except ReplayError as exc:
+        raise UserError(str(exc)) from None
+    if domain is not None:
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if sys.prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):  # the pinned ROS wheels
+        os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join(
+            p for p in (sys.prefix, os.environ.get("AMENT_PREFIX_PATH", "")) if p)
+    try:
+        from rclpy.parameter import Parameter
+
+        from .nodes import mcap_player
+        overrides = [Parameter("input", value=str(path)), Parameter("rate", value=float(rate)),
+                     Parameter("loop", value=bool(args.loop)),
+                     Parameter("wait_for_subscribers", value=int(wait_for)),
+                     Parameter("wait_timeout_s", value=float(wait_timeout))]
+        if args.topics:
+            overrides.append(Parameter("topics", value=list(args.topics)))
+        return mcap_player.main(args=["reconfig-insmc-replay"], parameter_overrides=overrides)
+    except KeyboardInterrupt:  # before the player's own signal handling was in place
+        print("replay: interrupted before it started", file=sys.stderr)
+        return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="reconfig-insmc", description=__doc__.splitlines()[0])
+    p = _Parser(prog="reconfig-insmc", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("simulate", help="run the closed loop in one process")
     s.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
@@ -175,8 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--out", required=True, help="output directory: run.mcap, metadata.yaml, metrics.json, logs/")
     u.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
     u.add_argument("--step-timeout", type=_positive_float, default=2.0,
-                   help="lockstep: wall-clock seconds to wait for a step's commands (policy: hold)")
+                   help="wall-clock seconds to wait for a module's command before it counts as lost")
+    u.add_argument("--timeout-policy", choices=("hold", "brake"), default="hold",
+                   help="the motor torque of a lost module until it answers again: hold its last command, "
+                        "or brake (0)")
     u.add_argument("--overwrite", action="store_true", help="replace a recording already in --out")
+    u.add_argument("--schedule", default="", metavar="T:CONFIG[,T:CONFIG...]",
+                   help="re-assemble the arm during the run: at sim time T (s) the simulator pauses and the "
+                        "module nodes are stopped/started to make configuration CONFIG (e.g. 4:c3,8:a)")
     u.set_defaults(func=cmd_run)
     pl = sub.add_parser("plot", help="figures and metrics from a recording")
     pl.add_argument("file", help="a run.mcap file or its directory")
@@ -189,6 +320,36 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check an arm description")
     v.add_argument("--config", required=True)
     v.set_defaults(func=cmd_validate)
+    inf = sub.add_parser("info", help="what a recording holds (like ros2 bag info); also a cut-short one")
+    inf.add_argument("file", help="a .mcap file or its bag directory")
+    inf.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    inf.add_argument("--recover", action="store_true",
+                     help="first rewrite a cut-short file whole (as the recover command), then describe it")
+    inf.set_defaults(func=cmd_info)
+    rec = sub.add_parser("recover", help="rewrite a cut-short recording whole (the original is kept)")
+    rec.add_argument("file", help="a .mcap file or its bag directory")
+    rec.add_argument("--out", default=None,
+                     help="write the recovered recording here (a new .mcap file or bag directory) and leave "
+                          "FILE as it is; default: in place, the cut file kept as <name>.cut.mcap")
+    rec.set_defaults(func=cmd_recover)
+    rp = sub.add_parser("replay", help="republish a recording on its topics (like ros2 bag play)")
+    rp.add_argument("file", help="a .mcap file or its bag directory")
+    rp.add_argument("--rate", default="1.0", metavar="R", help="speed relative to the recorded time; 0 = as fast as possible")
+    rp.add_argument("--loop", action="store_true",
+                    help="play again and again until Ctrl-C (/clock jumps back to the start on every pass)")
+    rp.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                    help="replay only these topics (and /clock)")
+    rp.add_argument("--domain-id", default=None, metavar="N", help="ROS_DOMAIN_ID (default: the environment's)")
+    rp.add_argument("--wait-for-subscribers", default="0", metavar="N",
+                    help="before the first message, wait until every topic has N subscriptions (default 0)")
+    rp.add_argument("--wait-timeout", default="10", metavar="S",
+                    help="give up that wait after S seconds (exit 1; default 10)")
+    rp.add_argument("--verify", action="store_true", help="check the recording instead of publishing it")
+    rp.add_argument("--verify-steps", default=None, metavar="N",
+                    help="--verify: check only the first N steps (default: all)")
+    rp.add_argument("--tolerance", default=None, metavar="X",
+                    help="--verify: largest accepted |recorded - replayed| command (N m; default 0 = bitwise equal)")
+    rp.set_defaults(func=cmd_replay)
     return p
 
 

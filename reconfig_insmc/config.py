@@ -8,6 +8,7 @@ naming the file, the key and the problem.
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -171,6 +172,9 @@ class ArmConfig:
     def with_duration(self, duration: float) -> "ArmConfig":
         if not (math.isfinite(duration) and duration > 0):
             raise ConfigError(self.path, "simulation.duration_s", f"must be a positive number, got {duration!r}")
+        if duration < self.simulation.control_period:
+            raise ConfigError(self.path, "simulation.duration_s", f"a run of {duration:g} s is shorter than one "
+                              f"control period ({self.simulation.control_period:g} s)")
         return replace(self, simulation=replace(self.simulation, duration=float(duration)))
 
 
@@ -189,6 +193,15 @@ class _Node:
 
     def err(self, name: str, problem: str) -> ConfigError:
         return ConfigError(self.path, self._k(name), problem)
+
+    def known(self, names: tuple[str, ...]) -> _Node:
+        """Reject keys other than ``names`` (a typo must not silently fall back to a default)."""
+        for k in self.data:
+            if k not in names:
+                close = difflib.get_close_matches(str(k), names, n=1, cutoff=0.6)
+                hint = f"did you mean {close[0]!r}?" if close else f"expected one of {', '.join(names)}"
+                raise self.err(str(k), f"unknown key {k!r}; {hint}")
+        return self
 
     def has(self, name: str) -> bool:
         return name in self.data
@@ -241,7 +254,10 @@ def _check_float(n: _Node, name: str, v: Any, positive: bool, nonneg: bool) -> f
             raise n.err(name, f"must be a number, got {v!r}") from None
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise n.err(name, f"must be a number, got {v!r}")
-    x = float(v)
+    try:
+        x = float(v)
+    except OverflowError:
+        raise n.err(name, f"must be finite, got an integer of {len(str(v))} digits") from None
     if not math.isfinite(x):
         raise n.err(name, f"must be finite, got {v!r}")
     if positive and not x > 0.0:
@@ -251,21 +267,67 @@ def _check_float(n: _Node, name: str, v: Any, positive: bool, nonneg: bool) -> f
     return x
 
 
-def _load_yaml(path: Path, key: str = "<file>") -> dict:
+class _Loader(yaml.SafeLoader):
+    """yaml.SafeLoader that rejects a key given twice in one mapping (PyYAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _value in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.get(key)
+                except TypeError:  # unhashable: the base class reports it
+                    continue
+                if first is not None:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r} (first at line {first.line + 1})", key_node.start_mark)
+                seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep)
+
+
+def _one_line(text: Any) -> str:
+    return " ".join(str(text).split())
+
+
+def _load_yaml(path: Path, ref: tuple[Path, str] | None = None) -> dict:
+    """The mapping in ``path``. ``ref``: the (file, key) that names ``path``, for a missing file."""
+    def unreadable(problem: str) -> ConfigError:
+        if ref is not None:
+            return ConfigError(ref[0], ref[1], f"{problem}: {path}")
+        return ConfigError(path, "<file>", problem)
+
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except FileNotFoundError:
-        raise ConfigError(path, key, "file not found") from None
+        raise unreadable("file not found") from None
+    except IsADirectoryError:
+        raise unreadable("is a directory, not a file") from None
     except OSError as exc:
-        raise ConfigError(path, key, f"cannot read: {exc.strerror}") from None
+        raise unreadable(f"cannot read ({exc.strerror})") from None
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(path, "<file>", f"not a UTF-8 text file: byte 0x{raw[exc.start]:02x} at line {line} "
+                          f"(offset {exc.start}) is not valid UTF-8") from None
+    try:
+        data = yaml.load(text, Loader=_Loader)  # a SafeLoader
+    except yaml.reader.ReaderError as exc:
+        line = text.count("\n", 0, exc.position) + 1
+        code = exc.character if isinstance(exc.character, int) else ord(exc.character)
+        raise ConfigError(path, "<file>", f"invalid YAML at line {line}: character #x{code:04x} is not "
+                          "allowed in YAML") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(path, "<file>", f"invalid YAML{where}: {getattr(exc, 'problem', exc)}") from None
+        problem = getattr(exc, "problem", None) or exc
+        raise ConfigError(path, "<file>", f"invalid YAML{where}: {_one_line(problem)}") from None
     if not isinstance(data, dict):
-        raise ConfigError(path, "<top level>", "must be a mapping")
+        what = "the file is empty" if data is None else f"got {type(data).__name__}"
+        raise ConfigError(path, "<top level>", f"must be a mapping of keys, {what}")
     return data
 
 
@@ -282,7 +344,39 @@ def _inertia_positive(n: _Node, name: str, i6: tuple[float, ...]) -> None:
 
 
 # --------------------------------------------------------------------------- parsing
+# The keys each mapping may have: anything else is an error (a misspelt optional key would
+# otherwise silently keep its default).
+_KEYS_ARM = ("name", "catalogue", "gravity_m_s2", "modules", "end_effector", "constraint", "task",
+             "simulation", "controller")
+_KEYS_MODULE = ("name", "type", "mount", "controller")
+_KEYS_MOUNT = ("xyz_m", "rpy_rad")
+_KEYS_EE = ("xyz_m",)
+_KEYS_CONSTRAINT = ("type", "normal", "offset_m", "amplitude_m", "omega_rad_s", "phase_rad",
+                    "baumgarte_alpha_per_s", "baumgarte_beta_per_s", "ramp_s")
+_KEYS_TASK = ("direction", "centre_m", "amplitude_m", "omega_rad_s", "phase_rad", "ramp_s", "redundancy",
+              "elbow_guess_rad")
+_KEYS_RULE = ("weights", "value_rad")
+_KEYS_SIMULATION = ("control_period_s", "plant_step_s", "duration_s")
+_KEYS_CATALOGUE = ("module_types",)
+_KEYS_TYPE = ("description", "axis", "flange_xyz_m", "link", "rotor", "gear_ratio", "harmonic_drive",
+              "friction", "motor", "nominal")
+_KEYS_LINK = ("mass_kg", "com_m", "inertia_kgm2")
+_KEYS_ROTOR = ("mass_kg", "inertia_kgm2", "transverse_inertia_kgm2")
+_KEYS_HD = ("k_f0_nm_per_rad", "c_f_per_nm", "k_w0_nm_per_rad", "c_w_per_nm")
+_KEYS_HD_TRUE = _KEYS_HD + ("kinematic_error_rad", "kinematic_error_phase_rad")
+_KEYS_FRICTION = ("b_f_nms_per_rad", "f_c_nm", "f_s_nm", "f_tau_s2_per_rad2")
+_KEYS_FRICTION_TRUE = _KEYS_FRICTION + ("f_theta_nm", "f_theta_cycles_per_rev", "sign_velocity_rad_s")
+_KEYS_MOTOR = ("torque_limit_nm",)
+_KEYS_NOMINAL = ("rotor_inertia_kgm2", "gear_ratio", "harmonic_drive", "friction", "torque_limit_nm")
+_KEYS_GAINS = ("insmc", "smc")
+_KEYS_INSMC = ("k1", "k2", "sigma1", "sigma2", "epsilon1", "k3", "epsilon_s", "uncertainty_bound_nm", "rho_n",
+               "epsilon_boundary", "epsilon_pn", "adaptation_gain", "vgsta")
+_KEYS_VGSTA = ("rho_v", "epsilon2", "zeta1", "zeta2", "phi", "kappa3")
+_KEYS_SMC = ("lambda", "gain_nm")
+
+
 def _hd(n: _Node, gamma: float, with_ripple: bool) -> HarmonicDriveParams:
+    n.known(_KEYS_HD_TRUE if with_ripple else _KEYS_HD)
     return HarmonicDriveParams(
         k_f0=n.float("k_f0_nm_per_rad", positive=True),
         c_f=n.float("c_f_per_nm", positive=True),
@@ -295,6 +389,7 @@ def _hd(n: _Node, gamma: float, with_ripple: bool) -> HarmonicDriveParams:
 
 
 def _friction(n: _Node, true_model: bool) -> FrictionParams:
+    n.known(_KEYS_FRICTION_TRUE if true_model else _KEYS_FRICTION)
     common = dict(b_f=n.float("b_f_nms_per_rad", nonneg=True), f_c=n.float("f_c_nm", nonneg=True),
                   f_s=n.float("f_s_nm", nonneg=True), f_tau=n.float("f_tau_s2_per_rad2", nonneg=True))
     if not true_model:
@@ -305,7 +400,8 @@ def _friction(n: _Node, true_model: bool) -> FrictionParams:
 
 
 def _insmc(n: _Node) -> INSMCGains:
-    v = n.node("vgsta")
+    n.known(_KEYS_INSMC)
+    v = n.node("vgsta").known(_KEYS_VGSTA)
     g = INSMCGains(
         k1=n.float("k1", positive=True), k2=n.float("k2", nonneg=True),
         sigma1=n.float("sigma1", positive=True), sigma2=n.float("sigma2", nonneg=True),
@@ -326,6 +422,7 @@ def _insmc(n: _Node) -> INSMCGains:
 
 
 def _smc(n: _Node) -> SMCGains:
+    n.known(_KEYS_SMC)
     return SMCGains(lam=n.float("lambda", positive=True), gain_nm=n.float("gain_nm", nonneg=True))
 
 
@@ -336,35 +433,61 @@ def _merge(base: dict, override: dict) -> dict:
     return out
 
 
-def _module(path: Path, entry: _Node, types: dict, cat_path: Path, gains: dict,
+def _in_override(override: dict, key: str) -> bool:
+    """Whether the dotted gain ``key`` (``insmc.rho_n[2]``) is set by a module's own override."""
+    d: Any = override
+    for part in key.split("."):
+        part = part.split("[", 1)[0]
+        if not isinstance(d, dict) or part not in d:
+            return False
+        d = d[part]
+    return True
+
+
+def _gains(entry: _Node, gains: dict, gains_key: str, path: Path) -> tuple[INSMCGains, SMCGains]:
+    """The module's gains: the shared ones with its own ``controller:`` overrides merged in.
+
+    An error in an overridden value names the module's entry, not the shared gains file."""
+    override = entry.node("controller").data if entry.has("controller") else {}
+    g = _merge(gains, override)
+    gpath = Path(g.get("__path__", path))
+    gn = _Node(gpath, {k: v for k, v in g.items() if k != "__path__"}, gains_key)
+    try:
+        gn.known(_KEYS_GAINS)
+        return _insmc(gn.node("insmc")), _smc(gn.node("smc"))
+    except ConfigError as exc:
+        rel = exc.key[len(gains_key) + 1:] if gains_key else exc.key
+        if _in_override(override, rel):
+            raise entry.err(f"controller.{rel}", exc.problem) from None
+        raise
+
+
+def _module(path: Path, entry: _Node, types: dict, cat_path: Path, gains: dict, gains_key: str,
             type_override: dict | None = None) -> ModuleSpec:
+    entry.known(_KEYS_MODULE)
+    name = entry.str("name")
     type_name = entry.str("type")
-    if type_override and entry.raw("name", None) in type_override:
-        type_name = type_override[entry.raw("name")]
+    if type_override and name in type_override:
+        type_name = type_override[name]
     if type_name not in types:
         raise entry.err("type", f"unknown module type {type_name!r}; the catalogue {cat_path} has "
-                        f"{', '.join(sorted(types)) or 'none'}")
-    t = _Node(cat_path, types[type_name], f"module_types.{type_name}")
-    mount = entry.node("mount")
+                        f"{', '.join(sorted(map(str, types))) or 'none'}")
+    t = _Node(cat_path, types[type_name], f"module_types.{type_name}").known(_KEYS_TYPE)
+    mount = entry.node("mount").known(_KEYS_MOUNT)
     gamma = t.float("gear_ratio", positive=True)
-    link, rotor = t.node("link"), t.node("rotor")
+    link, rotor = t.node("link").known(_KEYS_LINK), t.node("rotor").known(_KEYS_ROTOR)
     inertia = link.floats("inertia_kgm2", 6)
     _inertia_positive(link, "inertia_kgm2", inertia)
-    nom = t.node("nominal")
+    nom = t.node("nominal").known(_KEYS_NOMINAL)
     nom_gamma = nom.float("gear_ratio", positive=True)
     nominal = NominalModel(
         rotor_inertia=nom.float("rotor_inertia_kgm2", positive=True), gear_ratio=nom_gamma,
         harmonic_drive=_hd(nom.node("harmonic_drive"), nom_gamma, with_ripple=False),
         friction=_friction(nom.node("friction"), true_model=False),
         torque_limit=nom.float("torque_limit_nm", positive=True))
-    # per-module gain overrides: modules[i].controller.{insmc,smc}
-    g = gains
-    if entry.has("controller"):
-        g = _merge(gains, entry.node("controller").data)
-    gpath = Path(g.get("__path__", path))
-    gn = _Node(gpath, {k: v for k, v in g.items() if k != "__path__"})
+    insmc, smc = _gains(entry, gains, gains_key, path)  # per-module overrides: modules[i].controller
     return ModuleSpec(
-        name=entry.str("name"), type_name=type_name,
+        name=name, type_name=type_name,
         mount_xyz=mount.floats("xyz_m", 3), mount_rpy=mount.floats("rpy_rad", 3),  # type: ignore[arg-type]
         axis=t.unit3("axis"), flange_xyz=t.floats("flange_xyz_m", 3),  # type: ignore[arg-type]
         link_mass=link.float("mass_kg", positive=True), link_com=link.floats("com_m", 3),  # type: ignore[arg-type]
@@ -375,8 +498,8 @@ def _module(path: Path, entry: _Node, types: dict, cat_path: Path, gains: dict,
         gear_ratio=gamma,
         harmonic_drive=_hd(t.node("harmonic_drive"), gamma, with_ripple=True),
         friction=_friction(t.node("friction"), true_model=True),
-        torque_limit=t.node("motor").float("torque_limit_nm", positive=True),
-        nominal=nominal, insmc=_insmc(gn.node("insmc")), smc=_smc(gn.node("smc")),
+        torque_limit=t.node("motor").known(_KEYS_MOTOR).float("torque_limit_nm", positive=True),
+        nominal=nominal, insmc=insmc, smc=smc,
     )
 
 
@@ -387,28 +510,29 @@ def load_arm_config(name_or_path: str | Path, module_types: dict[str, str] | Non
     (the simulator assembles the arm from the module types that the running modules announce).
     """
     path = resolve_config_path(str(name_or_path))
-    top = _Node(path, _load_yaml(path))
+    top = _Node(path, _load_yaml(path)).known(_KEYS_ARM)
     cat_path = (path.parent / top.str("catalogue")).resolve()
-    cat = _Node(cat_path, _load_yaml(cat_path, "catalogue"))
+    cat = _Node(cat_path, _load_yaml(cat_path, (path, "catalogue"))).known(_KEYS_CATALOGUE)
     types = cat.node("module_types").data
     gains_ref = top.raw("controller")
-    if isinstance(gains_ref, str):
+    if isinstance(gains_ref, str) and gains_ref:
         gpath = (path.parent / gains_ref).resolve()
-        gains = dict(_load_yaml(gpath, "controller"))
+        gains = dict(_load_yaml(gpath, (path, "controller")))
         gains["__path__"] = str(gpath)
+        gains_key = ""
     elif isinstance(gains_ref, dict):
-        gains = dict(gains_ref)
+        gains, gains_key = dict(gains_ref), "controller"  # inline: errors name controller.insmc...
     else:
         raise top.err("controller", "must be a file name or a mapping of gains")
     mods_raw = top.raw("modules")
     if not isinstance(mods_raw, list) or not mods_raw:
         raise top.err("modules", "must be a non-empty list of modules")
-    modules = tuple(_module(path, _Node(path, m, f"modules[{i}]"), types, cat_path, gains, module_types)
+    modules = tuple(_module(path, _Node(path, m, f"modules[{i}]"), types, cat_path, gains, gains_key, module_types)
                     for i, m in enumerate(mods_raw))
     names = [m.name for m in modules]
     if len(set(names)) != len(names):
         raise top.err("modules", f"module names must be unique, got {names}")
-    c = top.node("constraint")
+    c = top.node("constraint").known(_KEYS_CONSTRAINT)
     if c.str("type") != "moving_plane":
         raise c.err("type", f"unknown constraint type {c.raw('type')!r}; supported: moving_plane")
     constraint = PlaneConstraint(
@@ -417,7 +541,7 @@ def load_arm_config(name_or_path: str | Path, module_types: dict[str, str] | Non
         baumgarte_alpha=c.float("baumgarte_alpha_per_s", positive=True),
         baumgarte_beta=c.float("baumgarte_beta_per_s", positive=True),
         ramp=c.float("ramp_s", 0.0, nonneg=True))
-    tk = top.node("task")
+    tk = top.node("task").known(_KEYS_TASK)
     direction = tk.unit3("direction")
     if abs(sum(a * b for a, b in zip(direction, constraint.normal))) > 1e-9:
         raise tk.err("direction", "must be perpendicular to constraint.normal (the path lies on the constraint)")
@@ -427,7 +551,7 @@ def load_arm_config(name_or_path: str | Path, module_types: dict[str, str] | Non
         raise tk.err("redundancy", "must be a list of {weights, value_rad}")
     redundancy = []
     for i, r in enumerate(red_raw):
-        rn = _Node(path, r, f"task.redundancy[{i}]")
+        rn = _Node(path, r, f"task.redundancy[{i}]").known(_KEYS_RULE)
         redundancy.append((rn.floats("weights", n), rn.float("value_rad")))
     if 2 + len(redundancy) != n:
         raise tk.err("redundancy", f"{n} modules need {n - 2} joint-space rule(s) besides the constraint "
@@ -436,7 +560,7 @@ def load_arm_config(name_or_path: str | Path, module_types: dict[str, str] | Non
                     omega=tk.float("omega_rad_s", nonneg=True), phase=tk.float("phase_rad", 0.0),
                     ik_guess=tk.floats("elbow_guess_rad", n), redundancy=tuple(redundancy),
                     ramp=tk.float("ramp_s", 0.0, nonneg=True))
-    s = top.node("simulation")
+    s = top.node("simulation").known(_KEYS_SIMULATION)
     sim = SimulationSpec(control_period=s.float("control_period_s", positive=True),
                          plant_step=s.float("plant_step_s", positive=True),
                          duration=s.float("duration_s", positive=True))
@@ -444,7 +568,10 @@ def load_arm_config(name_or_path: str | Path, module_types: dict[str, str] | Non
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise s.err("plant_step_s", f"must divide control_period_s ({sim.control_period:g}) into a whole number "
                     f"of steps, got ratio {ratio:.6g}")
-    ee = top.node("end_effector")
+    if sim.duration < sim.control_period:
+        raise s.err("duration_s", f"must be at least one control period ({sim.control_period:g} s), "
+                    f"got {sim.duration:g}")
+    ee = top.node("end_effector").known(_KEYS_EE)
     return ArmConfig(name=top.str("name"), path=str(path), gravity=top.floats("gravity_m_s2", 3),  # type: ignore[arg-type]
                      modules=modules, ee_xyz=ee.floats("xyz_m", 3), constraint=constraint,  # type: ignore[arg-type]
                      task=task, simulation=sim, catalogue_path=str(cat_path))

@@ -6,6 +6,13 @@ log-time order, paced by log_time at ``rate`` times real time (``rate=0``: as fa
 ``/clock`` is replayed from its recorded messages, so nodes with ``use_sim_time`` follow the
 recording.
 
+Loop (``loop=True``): the recording is played again and again, like ``ros2 bag play --loop``,
+until ``stop()`` says so. Each pass starts right after the previous one ended, with the same
+pacing; ``/clock`` (the recorded values) therefore jumps back to the recording's first time at
+the start of every pass, as it does with ``ros2 bag play --loop --clock``: nodes with
+``use_sim_time`` see time go backwards (rclpy/rclcpp time sources accept it; tf2 buffers clear
+themselves on such a jump). Latched topics are published again on every pass.
+
 Depth: a reliable, volatile topic is published with a history of at least ``MIN_REPLAY_DEPTH``
 so a fast replay does not overwrite samples that a subscriber has not acknowledged yet (depth does
 not affect QoS matching). Transient-local topics keep their recorded depth.
@@ -100,10 +107,11 @@ def replay_topics(path: PathLike, topics: Optional[Iterable[str]] = None) -> Dic
         with open(file, "rb") as stream:
             summary = make_reader(stream).get_summary()
     except Exception as exc:  # noqa: BLE001 - mcap raises several types
-        raise ReplayError(f"{file}: unreadable MCAP ({type(exc).__name__}: {exc}); "
-                          "run mcap_io.recover_mcap() on an interrupted recording") from None
+        raise ReplayError(f"{file}: unreadable MCAP ({type(exc).__name__}: {exc}); on an interrupted "
+                          f"recording run 'reconfig-insmc recover {file}' (mcap_io.recover_mcap)") from None
     if summary is None:
-        raise ReplayError(f"{file}: MCAP file without summary; run mcap_io.recover_mcap() on it")
+        raise ReplayError(f"{file}: MCAP file without summary (cut short?); run "
+                          f"'reconfig-insmc recover {file}' (mcap_io.recover_mcap) on it")
     counts = summary.statistics.channel_message_counts if summary.statistics else {}
     found: Dict[str, ReplayTopic] = {}
     for cid, channel in summary.channels.items():
@@ -147,12 +155,14 @@ class Player:
     """Replays ``path`` through publishers of ``node``."""
 
     def __init__(self, node: Any, path: PathLike, *, rate: float = 1.0,
-                 topics: Optional[Iterable[str]] = None):
+                 topics: Optional[Iterable[str]] = None, loop: bool = False):
         if not (rate >= 0.0):
             raise ReplayError(f"rate must be >= 0 (0 = as fast as possible), got {rate!r}")
         self.node = node
         self.path = _resolve(path)
         self.rate = float(rate)
+        self.loop = bool(loop)
+        self.passes = 0  # passes begun through the recording
         self.topics = replay_topics(self.path, topics)
         for t in self.topics.values():
             t.publisher = node.create_publisher(_message_class(t.msg_type), t.name, t.qos)
@@ -162,23 +172,35 @@ class Player:
         """Topics whose publisher has fewer than ``minimum`` matched subscriptions."""
         return [t.name for t in self.topics.values() if t.publisher.get_subscription_count() < minimum]
 
-    def wait_for_subscribers(self, minimum: int, timeout_s: float) -> List[str]:
-        """Wait until every publisher has ``minimum`` subscriptions; return those that have not."""
+    def wait_for_subscribers(self, minimum: int, timeout_s: float,
+                             stop: Callable[[], bool] = lambda: False) -> List[str]:
+        """Wait until every publisher has ``minimum`` subscriptions (or ``stop()``); return the
+        topics that have fewer."""
         deadline = time.monotonic() + timeout_s
         missing = self.unmatched(minimum)
-        while missing and time.monotonic() < deadline:
+        while missing and time.monotonic() < deadline and not stop():
             time.sleep(0.02)
             missing = self.unmatched(minimum)
         return missing
 
     def play(self, stop: Callable[[], bool] = lambda: False) -> Dict[str, int]:
-        """Publish the recording; return the messages published per topic."""
+        """Publish the recording (again and again with ``loop``, until ``stop()`` is true);
+        return the messages published per topic (all passes)."""
+        while True:
+            self.passes += 1
+            sent, stopped = self._play_once(stop)
+            if stopped or not self.loop or sent == 0 or stop():
+                return self.published
+
+    def _play_once(self, stop: Callable[[], bool]) -> Tuple[int, bool]:
+        """One pass: (messages published, whether stop() ended it)."""
         pubs = {name: t.publisher for name, t in self.topics.items()}
         rate = self.rate
         start_wall = None
         start_log = 0
         sleep, now = time.sleep, time.monotonic
         published = self.published
+        sent = 0
         for i, (topic, log_time, data) in enumerate(iter_recording(self.path, pubs)):
             if rate > 0.0:
                 if start_wall is None:
@@ -187,14 +209,15 @@ class Player:
                 delay = due - now()
                 while delay > 0.0:
                     if stop():
-                        return published
+                        return sent, True
                     sleep(min(delay, 0.1))
                     delay = due - now()
             elif i % 256 == 0 and stop():
-                return published
+                return sent, True
             pubs[topic].publish(data)
             published[topic] += 1
-        return published
+            sent += 1
+        return sent, False
 
     def wait_for_acks(self, timeout_s: float) -> bool:
         """Wait until reliable subscribers acknowledged everything published (True if so)."""

@@ -3,8 +3,8 @@
     python _fake_peer.py module NAME INDEX TYPE ANSWER_STEPS EFFORT
         announces a module, answers the first ANSWER_STEPS states with EFFORT, then stays silent.
     python _fake_peer.py simulator NAME
-        feeds module NAME a non-finite state (step 0), then a good one (step 1); reports the
-        module's commands and diagnostics.
+        feeds module NAME the states and references of FEED (good ones and bad ones); reports
+        the module's commands and diagnostics.
 """
 
 import json
@@ -53,6 +53,19 @@ def fake_module(name, index, type_name, answer_steps, effort):
     spin_for(node, 120.0)
 
 
+#: what fake_simulator feeds the module, step by step: (label, stamp step k, link q, motor theta,
+#: dq, dtheta, reference (position, velocity, acceleration), positions override)
+FEED = [
+    ("non-finite state", 0, 0.1, 10.0, 0.0, float("nan"), (0.1, 0.0, 0.0), None),
+    ("good", 1, 0.1, 10.0, 0.0, 0.0, (0.1, 0.0, 0.0), None),
+    ("malformed state", 2, 0.1, 10.0, 0.0, 0.0, (0.1, 0.0, 0.0), [0.1]),
+    ("stamp out of order", 1, 0.1, 10.0, 0.0, 0.0, (0.1, 0.0, 0.0), None),
+    ("non-finite reference", 3, 0.1, 10.0, 0.0, 0.0, (0.1, 0.0, float("inf")), None),
+    ("far from the reference", 4, 0.1, 10.0, 0.0, 0.0, (3.0, 50.0, 0.0), None),
+    ("good again", 5, 0.1, 10.0, 0.0, 0.0, (0.1, 0.0, 0.0), None),
+]
+
+
 def fake_simulator(name):
     node = Node("probe_simulator")
     got, diags = [], []
@@ -65,15 +78,19 @@ def fake_simulator(name):
     spin_for(node, 30.0, lambda: ps.get_subscription_count() > 0 and pr.get_subscription_count() > 0
              and node.count_publishers(f"/{name}/command") > 0 and node.count_publishers(rc.DIAGNOSTICS) > 0)
     spin_for(node, 0.5)
-    for k, dtheta in ((0, float("nan")), (1, 0.0)):
-        st = JointState(name=[name, name + "_motor"], position=[0.1, 10.0], velocity=[0.0, dtheta])
+    for label, k, q, theta, dq, dtheta, (yr, dyr, ddyr), positions in FEED:
+        st = JointState(name=[name, name + "_motor"], position=positions or [q, theta], velocity=[dq, dtheta])
         rc.ns_to_stamp(k * 1_000_000, st.header.stamp)
         ref = JointTrajectory(joint_names=[name])
         ref.header.stamp = st.header.stamp
-        ref.points = [JointTrajectoryPoint(positions=[0.1], velocities=[0.0], accelerations=[0.0])]
+        pt = JointTrajectoryPoint(positions=[yr], velocities=[dyr], accelerations=[ddyr])
+        rc.ns_to_stamp(k * 1_000_000, pt.time_from_start)
+        ref.points = [pt]
+        n_cmd, n_diag = len(got), len(diags)
         pr.publish(ref)
         ps.publish(st)
-        spin_for(node, 1.0, lambda: len(got) > 0 and k == 1)
+        spin_for(node, 1.5, lambda: len(got) > n_cmd or len(diags) > n_diag)
+        spin_for(node, 0.1)
     spin_for(node, 0.5)
     print(json.dumps({"commands": got, "diagnostics": diags}), flush=True)
 

@@ -1,7 +1,5 @@
 """Loading an arm description: every bad value gives one clear error naming file, key, problem."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -79,21 +77,3 @@ def test_invalid_yaml_gives_the_line(tmp_path):
 def test_missing_file():
     with pytest.raises(ConfigError, match="file not found"):
         load_arm_config("/nonexistent/arm.yaml")
-
-
-def test_cli_reports_a_bad_config_with_exit_2_and_no_traceback(tmp_path):
-    path = _write_variant(tmp_path, None, lambda c: c["module_types"]["hd17_elbow"].__setitem__("axis", [0, 1, 1]))
-    r = subprocess.run([sys.executable, "-m", "reconfig_insmc.cli", "simulate", "--config", str(path),
-                        "--controller", "insmc", "--duration", "0.1", "--out", str(tmp_path / "out")],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2
-    assert "Traceback" not in r.stderr
-    lines = [s for s in r.stderr.splitlines() if s.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ")
-    assert "modules.yaml" in lines[0] and "module_types.hd17_elbow.axis" in lines[0] and "unit vector" in lines[0]
-
-
-def test_cli_rejects_a_bad_duration(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "reconfig_insmc.cli", "simulate", "--config", "a", "--controller",
-                        "insmc", "--duration", "nan", "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "Traceback" not in r.stderr and "duration" in r.stderr

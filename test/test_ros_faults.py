@@ -17,8 +17,11 @@ pytestmark = pytest.mark.ros
 STEPS, ANSWERED, EFFORT = 40, 5, 0.05
 
 
-def _silent_module_run(tmp_path, policy, domain_id):
-    cfg = load_arm_config("a").with_duration(STEPS * 1e-3)
+def _fake_module_run(tmp_path, policy, domain_id, effort=EFFORT, answered=ANSWERED, config="a",
+                     steps=STEPS, expect_sim=0):
+    """joint1: the real node; joint2: a fake that answers ``answered`` states with ``effort``
+    and then stays silent. Returns (events, joint2's applied torques, last /run_status values)."""
+    cfg = load_arm_config(config).with_duration(steps * 1e-3)
     env = ros_env(domain_id)
     params = tmp_path / "joint1.yaml"
     write_module_params(cfg, "insmc", params, only="joint1")
@@ -30,21 +33,67 @@ def _silent_module_run(tmp_path, policy, domain_id):
                                      "-r", "__ns:=/joint1", "-r", "__node:=controller", "--params-file", str(params)],
                           env, tmp_path))
         procs.append(Proc("joint2", [sys.executable, str(TEST_DIR / "_fake_peer.py"), "module", "joint2", "1",
-                                     "hd17_elbow", str(ANSWERED), str(EFFORT)], env, tmp_path))
+                                     "hd17_elbow", str(answered), str(effort)], env, tmp_path))
         sim = Proc("sim", [sys.executable, "-m", "reconfig_insmc.nodes.plant_simulator", "--ros-args",
-                           "-p", "config:=a", "-p", f"duration_s:={cfg.simulation.duration}",
+                           "-p", f"config:={cfg.path}", "-p", f"duration_s:={cfg.simulation.duration}",
                            "-p", "step_timeout_s:=0.05", "-p", f"timeout_policy:={policy}",
                            "-p", "startup_timeout_s:=60.0"], env, tmp_path)
         procs.append(sim)
-        assert sim.wait(120) == 0, sim.logs()
+        assert sim.wait(120) == expect_sim, sim.logs()
         assert procs[0].wait(60) == 0, procs[0].logs()
     finally:
         for p in procs:
             p.stop()
     status = [m for _, _, _, m in read_messages(bag, topics=[rc.RUN_STATUS])][-1]
-    events = json.loads({kv.key: kv.value for kv in status.values}["events"])
+    values = {kv.key: kv.value for kv in status.values}
+    values["state"] = status.message
+    events = json.loads(values["events"])
     applied = np.array([list(m.effort)[3] for _, _, _, m in read_messages(bag, topics=[rc.JOINT_STATES])])
+    if expect_sim:
+        values["stderr"] = sim.stderr()
+    return events, applied, values
+
+
+def _silent_module_run(tmp_path, policy, domain_id):
+    events, applied, _ = _fake_module_run(tmp_path, policy, domain_id)
     return events, applied
+
+
+def test_a_non_finite_command_is_refused_by_the_simulator(tmp_path):
+    events, applied, values = _fake_module_run(tmp_path, "hold", 144, effort=float("nan"))
+    bad = [e for e in events if e["kind"] == "malformed_command"]
+    assert len(bad) == ANSWERED and all(e["module"] == "joint2" and "nan" in e["detail"] for e in bad), events
+    assert [e["kind"] for e in events if e["module"] == "joint2"].count("module_lost") == 1
+    assert len(applied) == STEPS and np.all(applied == 0.0)      # never applied: held 0 N m throughout
+    assert values["state"] == "finished"
+
+
+def test_the_plant_leaving_its_domain_ends_the_run_with_a_named_event(tmp_path):
+    """A motor limit of 1e6 N m in the catalogue and a module that commands 5 N m (12x the real limit): the drive's
+    torsion leaves eq. (2)'s range within a few steps. The simulator stops at that step with a
+    named event, exits 1, and the recording is complete and closed."""
+    import yaml
+    for f in ("config_a.yaml", "modules.yaml", "controllers.yaml"):
+        (tmp_path / f).write_text((rc_root() / "config" / f).read_text())
+    cat = yaml.safe_load((tmp_path / "modules.yaml").read_text())
+    cat["module_types"]["hd17_elbow"]["motor"]["torque_limit_nm"] = 1.0e6
+    (tmp_path / "modules.yaml").write_text(yaml.safe_dump(cat, sort_keys=False))
+    events, applied, values = _fake_module_run(tmp_path, "hold", 145, effort=5.0, answered=10**6,
+                                               config=str(tmp_path / "config_a.yaml"), steps=2000, expect_sim=1)
+    assert values["state"] == "failed"
+    aborted = json.loads(values["aborted"])
+    assert aborted["kind"] in ("hd_overload", "non_finite_state", "non_finite_acceleration"), aborted
+    assert aborted["kind"] in [e["kind"] for e in events]
+    steps = int(values["steps"])
+    assert 0 < steps < 2000 and len(applied) == steps    # it stopped there, every step recorded
+    assert np.all(np.isfinite(applied))
+    err = values["stderr"]
+    assert "Traceback" not in err and f"simulation aborted: {aborted['kind']}" in err, err
+
+
+def rc_root():
+    from pathlib import Path
+    return Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.parametrize("policy,held", [("hold", EFFORT), ("brake", 0.0)])
@@ -63,8 +112,12 @@ def test_a_silent_module_fires_the_timeout_policy_as_an_event(tmp_path, policy, 
     np.testing.assert_array_equal(applied[ANSWERED:], held)         # then the policy
 
 
-def test_a_module_refuses_a_non_finite_state_by_name_and_keeps_running(tmp_path):
+def test_a_module_refuses_bad_input_by_name_and_never_commands_beyond_its_limit(tmp_path):
+    """Non-finite and malformed states, a stamp out of order, a non-finite reference: refused,
+    each named in /diagnostics, no command; a reference far away: the command is clipped."""
+    from reconfig_insmc.module_params import module_parameters
     cfg = load_arm_config("a")
+    limit = module_parameters(cfg.modules[0], 0, "insmc", 1e-3)["nominal.torque_limit_nm"]
     env = ros_env(143)
     params = tmp_path / "joint1.yaml"
     write_module_params(cfg, "insmc", params, only="joint1")
@@ -72,14 +125,21 @@ def test_a_module_refuses_a_non_finite_state_by_name_and_keeps_running(tmp_path)
                              "-r", "__ns:=/joint1", "-r", "__node:=controller", "--params-file", str(params)], env, tmp_path)
     probe = Proc("probe", [sys.executable, str(TEST_DIR / "_fake_peer.py"), "simulator", "joint1"], env, tmp_path)
     try:
-        assert probe.wait(90) == 0, probe.logs() + module.logs()
+        assert probe.wait(120) == 0, probe.logs() + module.logs()
         out = probe.json_line()
         assert module.popen.poll() is None          # still running
     finally:
         probe.stop()
         module.stop()
-    assert [c[0] for c in out["commands"]] == [1_000_000]      # no command for the bad step
-    assert any("non-finite" in d and "dtheta_m" in d for d in out["diagnostics"]), out["diagnostics"]
+    # commands only for the good steps and the far one (k = 1, 4, 5)
+    assert [c[0] for c in out["commands"]] == [1_000_000, 4_000_000, 5_000_000], out
+    u = [c[1][0] for c in out["commands"]]
+    assert all(np.isfinite(u)) and all(abs(x) <= limit for x in u)
+    assert abs(u[1]) == pytest.approx(limit)        # the far reference saturates the command
+    d = out["diagnostics"]
+    for needle in (("non-finite", "dtheta_m"), ("2 positions",), ("not after the last step",),
+                   ("non-finite", "ref.acceleration"), ("command_saturated",)):
+        assert any(all(n in x for n in needle) for x in d), (needle, d)
     assert "Traceback" not in module.stderr()
 
 

@@ -460,12 +460,21 @@ def test_recording_has_one_message_per_step_and_topic(recording):
         stamps = sorted(_stamp_ns(topic, msg) for _, msg in msgs[topic])
         assert stamps == steps, f"{topic}: {len(stamps)} messages, not one per step"
         assert all(t == _stamp_ns(topic, msg) for t, msg in msgs[topic]), f"{topic}: log_time != stamp"
+    # a module announces itself again when its command writer matches more readers, and once
+    # more, 'leaving', when it is stopped: one node instance per module
     ann = [msg for _, msg in msgs[ros_common.MODULES]]
-    assert sorted(a.name for a in ann) == modules  # one announcement per module
+    assert sorted({a.name for a in ann}) == modules
     for a in ann:
         kv = {v.key: v.value for v in a.values}
         assert kv["index"] == str(modules.index(a.name)) and kv["controller"] == "insmc"
         assert kv["node"] == f"/{a.name}/controller"
+        assert json.loads(kv["param:index"]) == modules.index(a.name)
+    assert len({(a.name, {v.key: v.value for v in a.values}["instance"]) for a in ann}) == len(modules)
+    # the announcements report the readers the command writer matched: the simulator and the
+    # recorder, before the first step
+    for m in modules:
+        seen = [int({v.key: v.value for v in a.values}["command_subscribers"]) for a in ann if a.name == m]
+        assert max(seen) >= 2, (m, seen)
     # /run_status is latched with depth 1, so only its latest value is sure to reach a reader:
     # "waiting" is sometimes replaced by "running" before the recorder's reader has it (seen here)
     status = [msg.message for _, msg in msgs[ros_common.RUN_STATUS]]
@@ -604,7 +613,7 @@ def test_three_module_configuration(lockstep):
         for c, _, _ in reader.messages():
             counts[c.topic] = counts.get(c.topic, 0) + 1
     assert topics == ros_common.recorded_topics(modules)
-    assert sorted((a.name, {v.key: v.value for v in a.values}["index"]) for a in ann) == \
+    assert sorted({(a.name, {v.key: v.value for v in a.values}["index"]) for a in ann}) == \
         [(m, str(i)) for i, m in enumerate(modules)]
     for m in modules:
         for what, topic in ros_common.module_topics(m).items():
