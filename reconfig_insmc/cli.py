@@ -106,7 +106,9 @@ def cmd_report(args) -> int:
     for cfg, c in summary.items():
         print(f"configuration {cfg}: INSMC lower link error on every joint: {c['lower_error_all_joints']}, "
               f"lower torque TV on every joint: {c['lower_tv_all_joints']} (min TV ratio {c['min_tv_ratio']:.2f})")
-    print(f"wrote {out}/fig1_smc.png, fig2_insmc.png, fig3_constraint.png, metrics.md")
+    figs = "fig1_smc.png, fig2_insmc.png, fig3_constraint.png" + (
+        ", fig4_reconfiguration.png" if args.backend == "ros" else "")
+    print(f"wrote {out}/{figs}, metrics.md")
     return 0
 
 

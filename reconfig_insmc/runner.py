@@ -569,4 +569,21 @@ def report_ros(out: Path, duration: float, progress: Callable[[str], None] | Non
         metrics = run(c, ctrl, duration, mode, d, overwrite=True)   # the report regenerates its runs
         arrays, meta, _ = arrays_from_mcap(d / "run.mcap")
         return {"arrays": arrays, "meta": meta, "metrics": metrics}
-    return run_experiments(out, one)
+    summary = run_experiments(out, one)
+    reconfiguration_demo(out, duration, progress, mode)
+    return summary
+
+
+def reconfiguration_demo(out: Path, duration: float, progress: Callable[[str], None] | None = None,
+                         mode: str = "lockstep") -> dict:
+    """A -> C3 -> A (2 -> 3 -> 2 modules) with INSMC, three episodes of 0.4 ``duration`` each,
+    into ``out/reconfiguration``; its figure is also ``out/fig4_reconfiguration.png``."""
+    import shutil
+    episode = round(0.4 * duration, 3)
+    if progress:
+        progress(f"re-assembling A -> C3 -> A during one INSMC run through ROS 2 ({mode}, 3 x {episode:g} s)")
+    d = out / "reconfiguration"
+    metrics = run("a", "insmc", 3 * episode, mode, d, overwrite=True, schedule=f"{episode:g}:c3,{2 * episode:g}:a",
+                  quiet=True)
+    shutil.copyfile(d / "fig_reconfiguration.png", out / "fig4_reconfiguration.png")
+    return metrics
