@@ -179,6 +179,59 @@ def test_signal_mid_run_leaves_a_readable_bag(tmp_path, sig, domain):
     assert np.array_equal(arrays["q"][:, 0], [module_values(i, 0)["q"] for i in k])
 
 
+def test_sigkill_leaves_the_written_chunks_readable_and_info_and_recover_say_so(tmp_path):
+    """A SIGKILLed recorder cannot close its file: the chunks it wrote stay readable,
+    ``reconfig-insmc info`` says the file was cut short, and ``recover`` rewrites it whole with
+    every message of those chunks, each equal to what was published."""
+    import subprocess
+    import sys
+    env = ros_env(156)
+    bag = tmp_path / "bag"
+    steps = 4000                     # about 4 MB: several 768 kB chunks are written before the kill
+    procs = []
+    try:
+        rec = Proc("recorder", recorder_cmd(bag, MODULES, run_meta(steps)), env, tmp_path)
+        procs.append(rec)
+        pub = Proc("publisher", publisher_cmd({"steps": steps, "pause_after": steps - 1}),
+                   env, tmp_path)
+        procs.append(pub)
+        pub.wait_for_output("PAUSED", 180)
+        import time
+        time.sleep(1.0)              # let the recorder take what was sent
+        rec.popen.send_signal(signal.SIGKILL)
+        assert rec.wait(30) == -signal.SIGKILL
+    finally:
+        for p in procs:
+            p.stop()
+    files = list(bag.glob("*.mcap"))
+    assert len(files) == 1
+    with open(files[0], "rb") as f:
+        with pytest.raises(Exception):         # no summary: not closed
+            make_reader(f).get_summary()
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "reconfig_insmc.cli", *args], capture_output=True, text=True,
+                              timeout=120, env=env)
+    info = cli("info", str(files[0]), "--json")
+    assert info.returncode == 0 and "Traceback" not in info.stderr, info.stderr
+    described = json.loads(info.stdout)
+    assert "cut short" in cli("info", str(files[0])).stdout
+    fixed = cli("recover", str(files[0]))
+    assert fixed.returncode == 0 and "Traceback" not in fixed.stderr, fixed.stderr
+    with open(files[0], "rb") as f:
+        assert make_reader(f).get_summary() is not None
+    counts = message_counts(bag)
+    total = sum(counts.values())
+    assert total > 10_000, counts                  # several chunks survived
+    assert total == sum(1 for _ in read_messages(bag))
+    assert described and "Traceback" not in info.stdout
+    # what survived is the published data, step by step from the start
+    arrays, meta, _ = arrays_from_mcap(bag, strict=False)
+    k = np.arange(len(arrays["t"]))
+    assert len(k) > 500
+    assert np.array_equal(arrays["q"][:, 0], [module_values(i, 0)["q"] for i in k])
+
+
 def test_timeout_when_announced_counts_are_not_reached(tmp_path):
     bag, sent, rc, rec, pub = record_run(tmp_path, 154, 50, {"extra_count": {"/joint1/state": 3}},
                                          finish_timeout_s=1.0)

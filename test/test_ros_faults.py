@@ -60,7 +60,7 @@ def _silent_module_run(tmp_path, policy, domain_id):
 
 
 def test_a_non_finite_command_is_refused_by_the_simulator(tmp_path):
-    events, applied, values = _fake_module_run(tmp_path, "hold", 144, effort=float("nan"))
+    events, applied, values = _fake_module_run(tmp_path, "hold", 146, effort=float("nan"))
     bad = [e for e in events if e["kind"] == "malformed_command"]
     assert len(bad) == ANSWERED and all(e["module"] == "joint2" and "nan" in e["detail"] for e in bad), events
     assert [e["kind"] for e in events if e["module"] == "joint2"].count("module_lost") == 1
@@ -78,7 +78,7 @@ def test_the_plant_leaving_its_domain_ends_the_run_with_a_named_event(tmp_path):
     cat = yaml.safe_load((tmp_path / "modules.yaml").read_text())
     cat["module_types"]["hd17_elbow"]["motor"]["torque_limit_nm"] = 1.0e6
     (tmp_path / "modules.yaml").write_text(yaml.safe_dump(cat, sort_keys=False))
-    events, applied, values = _fake_module_run(tmp_path, "hold", 145, effort=5.0, answered=10**6,
+    events, applied, values = _fake_module_run(tmp_path, "hold", 147, effort=5.0, answered=10**6,
                                                config=str(tmp_path / "config_a.yaml"), steps=2000, expect_sim=1)
     assert values["state"] == "failed"
     aborted = json.loads(values["aborted"])

@@ -611,7 +611,10 @@ class PlantSimulator(Node):
         """A lost module that answered this step, or whose restarted node answered any step since."""
         name = self.names[i]
         s = self._cmd_stamp[i]
-        restarted = self._announced.get(name, {}).get("instance", "") != self.lost[name]
+        a = self._announced.get(name, {})
+        restarted = a.get("instance", "") != self.lost[name]
+        if restarted and int(a.get("command_subscribers", 0)) < 1 + int(self.p["expected_recorders"]):
+            return False        # its command writer has not matched us and the recorder yet
         if s == k_ns or (restarted and s > self._lost_stamp[name]):
             del self.lost[name]
             self.events_all.append(PlantEvent(t, "module_rejoined", name, "answers again" +
@@ -655,8 +658,9 @@ class PlantSimulator(Node):
                     self._lose(i, t, f"no command for step k={k} within {timeout:g} s")
             if len(awaited) != n:
                 for i in range(n):
-                    if names[i] in self.lost and i not in late and self._rejoin_check(i, k_ns, t):
-                        got[i] = True
+                    if names[i] in self.lost:
+                        # a lost module's command counts only once it has rejoined
+                        got[i] = i not in late and self._rejoin_check(i, k_ns, t)
             u = [self._cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
             last_u = u
             try:
