@@ -121,3 +121,64 @@ def record_run(tmp: Path, domain_id: int, steps: int, spec_extra: dict | None = 
     finally:
         for p in procs:
             p.stop()
+
+
+# --------------------------------------------------------------------------- shared by the ROS test files
+SESSION_VAR = "RECONFIG_INSMC_TEST_SESSION"   #: marks every process a test session starts
+#: compared with np.array_equal: a ROS run must give the very same doubles as the in-process one
+BITWISE = ("q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u", "tau_fc", "lambda",
+           "ee", "ee_ref")
+
+
+def node_processes(domain_id: int, session: str | None) -> list[tuple[int, str]]:
+    """(pid, command line) of every live ``reconfig_insmc.nodes`` process with this ROS_DOMAIN_ID
+    (and marked with ``SESSION_VAR=session``, unless ``session`` is None)."""
+    from pathlib import Path
+    found = []
+    want = f"ROS_DOMAIN_ID={domain_id}".encode()
+    mark = f"{SESSION_VAR}={session}".encode()
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmdline = (d / "cmdline").read_bytes()
+            environ = (d / "environ").read_bytes().split(b"\0")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state == "Z" or b"reconfig_insmc.nodes" not in cmdline or want not in environ:
+            continue
+        if session is not None and mark not in environ:
+            continue
+        found.append((int(d.name), cmdline.replace(b"\0", b" ").decode(errors="replace").strip()))
+    return found
+
+
+def kill_leftovers(domain_id: int, session: str | None) -> list[tuple[int, str]]:
+    """The node processes of the domain (and session) still alive; each is then SIGKILLed, by PID."""
+    left = node_processes(domain_id, session)
+    for pid, _ in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return left
+
+
+def assert_arrays_equal(got: dict, ref: dict, source: str, steps: int, t_offset: float = 0.0) -> None:
+    """``got`` (from a recording) equals ``ref`` (in-process) bit for bit on BITWISE, ``t`` within
+    1e-9 s after removing ``t_offset``; ``phi``, rebuilt from the end effector, within 1e-12 m."""
+    import numpy as np
+    np.testing.assert_allclose(np.asarray(got["t"]) - t_offset, ref["t"], rtol=0, atol=1e-9)
+    for key in BITWISE:
+        a, b = np.asarray(got[key]), np.asarray(ref[key])
+        assert a.shape == b.shape and a.shape[0] == steps, f"{source}: {key}: shape {a.shape} != {b.shape}"
+        if not np.array_equal(a, b):
+            bad = tuple(np.argwhere(~(a == b))[0])
+            raise AssertionError(f"{source}: {key} differs first at index {bad}: ros {a[bad]!r}, "
+                                 f"in-process {b[bad]!r} (max |diff| {np.nanmax(np.abs(a - b)):.3e})")
+    # phi is not transmitted: arrays_from_mcap reconstructs it as ee . normal - wall(t) from
+    # /end_effector/actual and the constraint in the run description, so it agrees only to rounding.
+    assert np.asarray(got["phi"]).shape == np.asarray(ref["phi"]).shape
+    np.testing.assert_allclose(got["phi"], ref["phi"], rtol=0, atol=1e-12, err_msg=f"{source}: phi")
+

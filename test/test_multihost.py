@@ -59,20 +59,19 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
 pytest.importorskip("mcap")
 
 import _netns  # noqa: E402
-from _ros_procs import Proc, ros_env  # noqa: E402
+import _ros_procs  # noqa: E402
+from _ros_procs import SESSION_VAR, Proc, assert_arrays_equal, ros_env  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from reconfig_insmc.config import load_arm_config  # noqa: E402
 from reconfig_insmc.mcap_analysis import arrays_from_mcap  # noqa: E402
@@ -83,16 +82,12 @@ from reconfig_insmc.simulation import simulate  # noqa: E402
 pytestmark = pytest.mark.ros
 
 DOMAIN_POOL = range(210, 220)     # ROS_DOMAIN_IDs of this file
-SESSION_VAR = "RECONFIG_INSMC_TEST_SESSION"
 SESSION = f"multihost-{os.getpid()}-{time.time_ns()}"
 CONFIG, KIND = "a", "insmc"
 DURATION = 0.5
 STEPS = 500                       # DURATION / 1 ms control period
 SIM_HOST = "sim"
 MIN_TOTAL_BYTES = 1_000_000       # what crossed the veths in all, discovery included
-#: compared with np.array_equal: the run across hosts must give the very same doubles
-BITWISE = ("q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u", "tau_fc", "lambda",
-           "ee", "ee_ref")
 #: variables that would change the transports or discovery of the nodes: not inherited
 CLEARED_ENV = ("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY", "ROS_DISCOVERY_SERVER", "ROS_SUPER_CLIENT",
                "FASTDDS_BUILTIN_TRANSPORTS", "FASTRTPS_DEFAULT_PROFILES_FILE",
@@ -101,36 +96,11 @@ CLEARED_ENV = ("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY", "ROS_DISCOVERY_SERVER",
 
 # --------------------------------------------------------------------------- processes, domains
 def node_processes(domain_id: int, session: str | None = SESSION) -> list[tuple[int, str]]:
-    """(pid, command line) of the live ``reconfig_insmc.nodes`` processes of this ROS_DOMAIN_ID
-    (started by this session unless ``session`` is None)."""
-    found = []
-    want = f"ROS_DOMAIN_ID={domain_id}".encode()
-    mark = f"{SESSION_VAR}={session}".encode()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmdline = (d / "cmdline").read_bytes()
-            environ = (d / "environ").read_bytes().split(b"\0")
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state == "Z" or b"reconfig_insmc.nodes" not in cmdline or want not in environ:
-            continue
-        if session is not None and mark not in environ:
-            continue
-        found.append((int(d.name), cmdline.replace(b"\0", b" ").decode(errors="replace").strip()))
-    return found
+    return _ros_procs.node_processes(domain_id, session)
 
 
 def leftovers_killed(domain_id: int) -> list[tuple[int, str]]:
-    left = node_processes(domain_id)
-    for pid, _ in left:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    return left
+    return _ros_procs.kill_leftovers(domain_id, SESSION)
 
 
 def lease_domain() -> DomainLease:
@@ -322,16 +292,7 @@ def test_lockstep_run_across_hosts_equals_inprocess_run(multihost_run):
     assert counters["aborted"] is None and counters["control_steps"] == STEPS
     arrays, meta, rec_events = arrays_from_mcap(r.out / "run.mcap")
     assert meta["controller"] == KIND and meta["mode"] == "lockstep"
-    np.testing.assert_allclose(arrays["t"], ref["t"], rtol=0, atol=1e-12)
-    for key in BITWISE:
-        a, b = np.asarray(arrays[key]), np.asarray(ref[key])
-        assert a.shape == b.shape and a.shape[0] == STEPS, f"{key}: shape {a.shape} != {b.shape}"
-        if not np.array_equal(a, b):
-            bad = tuple(np.argwhere(~(a == b))[0])
-            raise AssertionError(f"{key} differs first at index {bad}: across hosts {a[bad]!r}, in-process "
-                                 f"{b[bad]!r} (max |diff| {np.nanmax(np.abs(a - b)):.3e})")
-    # phi is rebuilt from /end_effector/actual and the constraint: equal only to rounding
-    np.testing.assert_allclose(arrays["phi"], ref["phi"], rtol=0, atol=1e-12)
+    assert_arrays_equal(arrays, ref, "across hosts", STEPS)
     assert rec_events == [e.as_dict() for e in events]
 
 

@@ -21,15 +21,15 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
 
 from mcap.reader import make_reader  # noqa: E402
 
-from test_ros_system import (BITWISE, ROOT, SESSION, SESSION_VAR, cli_env, free_domain,  # noqa: E402
-                             leftovers_killed, node_processes, read, wait_until)
+from _ros_procs import ROOT, SESSION_VAR, assert_arrays_equal  # noqa: E402
+from test_ros_system import (SESSION, cli_env, free_domain, leftovers_killed, node_processes,  # noqa: E402
+                             read, wait_until)
 from reconfig_insmc import ros_common as rc  # noqa: E402
 from reconfig_insmc.config import load_arm_config  # noqa: E402
 from reconfig_insmc.mcap_analysis import arrays_from_mcap, episodes  # noqa: E402
@@ -63,14 +63,7 @@ def _assert_episode_equals_fresh_run(bag, i: int, config: str, t0: float) -> Non
     ref, _, counters = simulate(load_arm_config(config), "insmc", EPISODE)
     steps = counters["control_steps"]
     assert meta["config"] == load_arm_config(config).name
-    np.testing.assert_allclose(got["t"] - t0, ref["t"], rtol=0, atol=1e-9)
-    for key in BITWISE:
-        a, b = np.asarray(got[key]), np.asarray(ref[key])
-        assert a.shape == b.shape and a.shape[0] == steps, f"episode {i}: {key}: {a.shape} != {b.shape}"
-        if not np.array_equal(a, b):
-            bad = tuple(np.argwhere(~(a == b))[0])
-            raise AssertionError(f"episode {i} ({config}): {key} differs first at {bad}: ros {a[bad]!r}, "
-                                 f"fresh in-process run {b[bad]!r}")
+    assert_arrays_equal(got, ref, f"episode {i} ({config})", steps, t_offset=t0)
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,6 @@ import json
 import math
 import os
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -38,7 +37,8 @@ from mcap.reader import make_reader  # noqa: E402
 from rosbags.rosbag2 import Reader as BagReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from _ros_procs import ROOT, TEST_DIR  # noqa: E402
+import _ros_procs  # noqa: E402
+from _ros_procs import ROOT, SESSION_VAR, TEST_DIR, assert_arrays_equal  # noqa: E402
 from reconfig_insmc import ros_common  # noqa: E402
 from reconfig_insmc.config import load_arm_config  # noqa: E402
 from reconfig_insmc.experiments import metrics_for  # noqa: E402
@@ -50,15 +50,11 @@ from reconfig_insmc.simulation import load_timeseries, simulate  # noqa: E402
 pytestmark = pytest.mark.ros
 
 DOMAIN_POOL = range(110, 140)    # ROS_DOMAIN_IDs of this file
-SESSION_VAR = "RECONFIG_INSMC_TEST_SESSION"
 SESSION = f"{os.getpid()}-{time.time_ns()}"
 _ROTATE = itertools.count(os.getpid() % len(DOMAIN_POOL))
 
 DURATION = 1.0
 STEPS = 1000                       # DURATION / 1 ms control period
-#: compared with np.array_equal: the ROS run must give the very same doubles
-BITWISE = ("q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u", "tau_fc", "lambda",
-           "ee", "ee_ref")
 #: metrics.json keys a ROS run adds to the in-process metrics
 ROS_EXTRA_KEYS = {"backend", "mode", "domain_id", "run_wall_time_s", "ros"}
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -66,37 +62,12 @@ STORE = get_typestore(Stores.ROS2_JAZZY)
 
 # --------------------------------------------------------------------------- processes
 def node_processes(domain_id: int, session: str | None = SESSION) -> list[tuple[int, str]]:
-    """(pid, command line) of every live ``reconfig_insmc.nodes`` process with this ROS_DOMAIN_ID
-    (and started by this session, unless ``session`` is None)."""
-    found = []
-    want = f"ROS_DOMAIN_ID={domain_id}".encode()
-    mark = f"{SESSION_VAR}={session}".encode()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmdline = (d / "cmdline").read_bytes()
-            environ = (d / "environ").read_bytes().split(b"\0")
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state == "Z" or b"reconfig_insmc.nodes" not in cmdline or want not in environ:
-            continue
-        if session is not None and mark not in environ:
-            continue
-        found.append((int(d.name), cmdline.replace(b"\0", b" ").decode(errors="replace").strip()))
-    return found
+    return _ros_procs.node_processes(domain_id, session)
 
 
 def leftovers_killed(domain_id: int) -> list[tuple[int, str]]:
     """The node processes of the domain still alive; each is then SIGKILLed, by PID."""
-    left = node_processes(domain_id)
-    for pid, _ in left:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    return left
+    return _ros_procs.kill_leftovers(domain_id, SESSION)
 
 
 def lease_domain() -> DomainLease:
@@ -195,21 +166,6 @@ def lockstep(tmp_path_factory):
         return r
 
     return get
-
-
-def assert_arrays_equal(got: dict, ref: dict, source: str, steps: int) -> None:
-    np.testing.assert_allclose(got["t"], ref["t"], rtol=0, atol=1e-12)
-    for key in BITWISE:
-        a, b = np.asarray(got[key]), np.asarray(ref[key])
-        assert a.shape == b.shape and a.shape[0] == steps, f"{source}: {key}: shape {a.shape} != {b.shape}"
-        if not np.array_equal(a, b):
-            bad = np.argwhere(~(a == b))[0]
-            raise AssertionError(f"{source}: {key} differs first at index {tuple(bad)}: ros {a[tuple(bad)]!r} "
-                                 f"in-process {b[tuple(bad)]!r} (max |diff| {np.nanmax(np.abs(a - b)):.3e})")
-    # phi is not transmitted: arrays_from_mcap reconstructs it as ee . normal - wall(t) from
-    # /end_effector/actual and the constraint in the run description, so it agrees only to rounding.
-    assert got["phi"].shape == ref["phi"].shape
-    np.testing.assert_allclose(got["phi"], ref["phi"], rtol=0, atol=1e-12, err_msg=f"{source}: phi")
 
 
 # --------------------------------------------------------------------------- 1. equivalence

@@ -290,32 +290,18 @@ class McapRecorder(Node):
                     self._progress(topic, n)
             return on_clock
 
-        if topic == ros_common.RUN_STATUS:
-            def on_status(data: bytes) -> None:
+        # the latched topics carry no stamp (log_time = the latest /clock); what follows the write
+        after = {ros_common.RUN_STATUS: self._on_run_status, ros_common.MODULES: self._on_module}.get(topic)
+        if after is not None:
+            def on_latched(data: bytes) -> None:
                 try:
                     write(channel, data, self.clock_ns)
                 except McapIOError as exc:
                     self._bad(topic, exc)
                     return
                 counts[topic] += 1
-                self._on_run_status(data)
-            return on_status
-
-        if topic == ros_common.MODULES:
-            def on_module(data: bytes) -> None:
-                try:
-                    write(channel, data, self.clock_ns)
-                except McapIOError as exc:
-                    self._bad(topic, exc)
-                    return
-                counts[topic] += 1
-                from diagnostic_msgs.msg import DiagnosticStatus
-                from rclpy.serialization import deserialize_message
-                try:
-                    self.add_module(deserialize_message(data, DiagnosticStatus).name)
-                except Exception as exc:  # noqa: BLE001 - a broken announcement is still recorded
-                    self._bad(topic, exc)
-            return on_module
+                after(data)
+            return on_latched
 
         def on_message(data: bytes) -> None:
             try:
@@ -328,6 +314,14 @@ class McapRecorder(Node):
             if self.targets is not None:
                 self._progress(topic, n)
         return on_message
+
+    def _on_module(self, data: bytes) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.serialization import deserialize_message
+        try:
+            self.add_module(deserialize_message(data, DiagnosticStatus).name)
+        except Exception as exc:  # noqa: BLE001 - a broken announcement is still recorded
+            self._bad(ros_common.MODULES, exc)
 
     def _bad(self, topic: str, exc: Exception) -> None:
         self._errors += 1
