@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
@@ -116,6 +117,22 @@ def test_a_to_b_remounts_the_same_modules(tmp_path):
     assert {"module_joint1@B.log", "module_joint2@B.log"} <= logs, logs   # both nodes were restarted
     left = [(m.name, m.message) for _, _, _, m in read_messages(out / "run.mcap", topics=[rc.MODULES])]
     assert ("joint1", "leaving") in left and ("joint2", "leaving") in left
+
+
+def test_realtime_runs_are_re_assembled_too(tmp_path):
+    """Wall-clock pacing: not bit-for-bit (the latest command is held), but the episodes, the
+    added module's topics and a pause that does not count as steps."""
+    did = free_domain()
+    try:
+        m = run("a", "insmc", 2 * EPISODE, "realtime", tmp_path / "rt", domain_id=did, quiet=True,
+                schedule=f"{EPISODE}:c3")
+    finally:
+        assert leftovers_killed(did) == []
+    eps = episodes(tmp_path / "rt" / "run.mcap")
+    assert [(e["config"], e["start_step"], e["steps"]) for e in eps] == [("A", 0, 300), ("C3", 300, 300)]
+    got, meta, _ = arrays_from_mcap(tmp_path / "rt" / "run.mcap", episode=1)
+    assert got["q"].shape == (300, 3) and np.all(np.isfinite(got["u"]))
+    assert m["ros"]["pause_wall_time_s"] > 0.5       # the nodes took a while to start: not a step
 
 
 # --------------------------------------------------------------------------- live, by hand

@@ -548,6 +548,7 @@ class PlantSimulator(Node):
         t0 = time.perf_counter()
         result = {"aborted": None}
         k = 0
+        paused = 0.0                     # wall time spent re-assembling the arm
         while True:
             k, reason, aborted, stats = fn(k, steps)
             result.update(stats)
@@ -557,8 +558,10 @@ class PlantSimulator(Node):
                 break
             if k >= steps:
                 break
+            t_pause = time.perf_counter()
             try:
                 self.reconfigure(k, reason)
+                paused += time.perf_counter() - t_pause
             except ReconfigurationError as exc:
                 ev = PlantEvent(k * h, "reconfiguration_failed", ",".join(sorted(self.present())), str(exc))
                 self.events_all.append(ev)
@@ -568,7 +571,8 @@ class PlantSimulator(Node):
         self._events_flush()
         result["steps_done"] = k
         result["wall_time_s"] = time.perf_counter() - t0
-        result["steps_per_s"] = result["steps_done"] / max(result["wall_time_s"], 1e-9)
+        result["pause_wall_time_s"] = paused
+        result["steps_per_s"] = result["steps_done"] / max(result["wall_time_s"] - paused, 1e-9)
         return result
 
     def _events_flush(self) -> None:
