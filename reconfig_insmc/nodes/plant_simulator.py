@@ -152,6 +152,7 @@ class PlantSimulator(Node):
         self._episode_serial = 0
         self._lost_stamp: dict[str, int] = {}
         self._last_u: dict[str, float] = {}
+        self._held_u: dict[str, float] = {}        # realtime: a lost module's motor torque (policy)
         self.latency_by_name: dict[str, list] = {}
         self._missed: dict[str, int] = {}
         self._overruns = 0
@@ -606,6 +607,7 @@ class PlantSimulator(Node):
         name = self.names[i]
         self.lost[name] = self._announced.get(name, {}).get("instance", "")
         self._lost_stamp[name] = self._cmd_stamp[i]
+        self._held_u[name] = 0.0 if self.p["timeout_policy"] == "brake" else self._cmd_u[i]
         self.uncounted.add(rc.module_topics(name)["command"])
         self.events_all.append(PlantEvent(t, "module_lost", name, f"{why}; policy {self.p['timeout_policy']} "
                                           "until it answers again"))
@@ -725,7 +727,7 @@ class PlantSimulator(Node):
                         self._rejoin_check(i, k_ns, k * h)
                 elif names[i] not in self.lost and now - last_cmd_wall[i] > timeout:
                     self._lose(i, k * h, f"no command for {timeout:g} s")
-                u[i] = 0.0 if (names[i] in self.lost and self.p["timeout_policy"] == "brake") else self._cmd_u[i]
+                u[i] = self._held_u[names[i]] if names[i] in self.lost else self._cmd_u[i]
             try:
                 row = core.apply(k - k0, list(u), meas)
             except SimulationAborted as exc:
