@@ -143,86 +143,100 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[i
 
     A run that was re-assembled has several episodes (:func:`episodes`): ``episode=i`` gives the
     steps of episode i only, with its modules, and ``meta`` describes that episode's arm; the
-    default, for such a run, is an error that says so.
+    default, for such a run, is an error that says so. :func:`episode_arrays_from_mcap` gives
+    every episode from one read of the file.
     """
+    file = _resolve(path)
+    meta = read_run_meta(file)
+    _check_meta(file, meta)
+    eps = episodes(file)
+    if episode is None and len(eps) > 1:
+        raise ValueError(f"{file}: the run was re-assembled ({len(eps)} episodes: "
+                         f"{', '.join(e['config'] for e in eps)}); choose one with episode=0..{len(eps) - 1}")
+    if episode is not None and eps and not 0 <= episode < len(eps):
+        raise ValueError(f"{file}: no episode {episode} (the run has {len(eps)})")
+    if episode is not None and not eps and episode != 0:
+        raise ValueError(f"{file}: no episode {episode} (the run has 1)")
+    view = _episode_view(meta, eps[episode] if episode is not None and eps else None)
+    series, last_status = _read_series(file, view["joints"])
+    return _assemble(file, series, view, strict), view["meta"], _events(file, last_status)
+
+
+def episode_arrays_from_mcap(path: PathLike, *, strict: bool = True
+                             ) -> List[Tuple[Dict[str, np.ndarray], Dict[str, Any], List[Dict[str, Any]]]]:
+    """``[(arrays, meta, events)]``, one per episode (one for a run that was never re-assembled),
+    as :func:`arrays_from_mcap` gives them, from a single read of the file."""
+    file = _resolve(path)
+    meta = read_run_meta(file)
+    _check_meta(file, meta)
+    eps = episodes(file)
+    views = [_episode_view(meta, ep) for ep in eps] if eps else [_episode_view(meta, None)]
+    joints = list(dict.fromkeys(j for v in views for j in v["joints"]))
+    series, last_status = _read_series(file, joints)
+    events = _events(file, last_status)
+    return [(_assemble(file, series, v, strict), v["meta"], events) for v in views]
+
+
+def _episode_view(meta: Dict[str, Any], ep: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """What :func:`_assemble` needs of one episode: its run description, modules, stamp window
+    [first, last) (None: the whole file) and start time (s)."""
+    period_ns = int(round(float(meta["control_period_s"]) * 1e9))
+    view = {"meta": meta, "period_ns": period_ns, "window": None, "t0": 0.0}
+    if ep is not None:
+        c = ep["constraint"]
+        view["meta"] = dict(meta, config=ep["config"], joint_names=list(ep["modules"]),
+                            gear_ratios=list(ep["gear_ratios"]), constraint_normal=list(c["normal"]),
+                            constraint={k: c[k] for k in CONSTRAINT_KEYS}, episode=ep["episode"],
+                            duration_s=ep["steps"] * period_ns / 1e9, start_s=ep["start_step"] * period_ns / 1e9)
+        view["window"] = (ep["start_step"] * period_ns, (ep["start_step"] + ep["steps"]) * period_ns)
+        view["t0"] = ep["start_step"] * period_ns / 1e9
+    view["joints"] = [str(j) for j in view["meta"]["joint_names"]]
+    return view
+
+
+def _state_row(msg):
+    p, v = msg.position, msg.velocity
+    return (p[0], v[0], p[1], v[1])
+
+
+def _reference_row(msg):
+    pt = msg.points[0]
+    return (pt.positions[0], pt.velocities[0], pt.accelerations[0])
+
+
+def _joint_states_row(msg):
+    # which joints are wanted depends on the episode: kept whole, picked in _assemble
+    return (tuple(msg.name), tuple(msg.effort))
+
+
+def _force_row(msg):
+    f = msg.wrench.force
+    return (f.x, f.y, f.z)
+
+
+def _point_row(msg):
+    p = msg.point
+    return (p.x, p.y, p.z)
+
+
+def _read_series(file: Path, joints: List[str]) -> Tuple[Dict[str, _Series], Any]:
+    """One pass over the file: stamps and value rows of the topics the arrays are made of (the
+    modules ``joints`` and the plant's outputs), and the last ``/run_status`` message."""
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
 
     from .mcap_io import _message_class
 
-    file = _resolve(path)
-    meta = read_run_meta(file)
-    _check_meta(file, meta)
-    period_ns = int(round(float(meta["control_period_s"]) * 1e9))
-    eps = episodes(file)
-    window = None                 # [first, last) stamp of the episode
-    t0 = 0.0
-    if episode is None and len(eps) > 1:
-        raise ValueError(f"{file}: the run was re-assembled ({len(eps)} episodes: "
-                         f"{', '.join(e['config'] for e in eps)}); choose one with episode=0..{len(eps) - 1}")
-    if episode is not None:
-        if not eps and episode == 0:
-            pass
-        elif not 0 <= episode < len(eps):
-            raise ValueError(f"{file}: no episode {episode} (the run has {max(len(eps), 1)})")
-        else:
-            ep = eps[episode]
-            c = ep["constraint"]
-            meta = dict(meta, config=ep["config"], joint_names=list(ep["modules"]),
-                        gear_ratios=list(ep["gear_ratios"]), constraint_normal=list(c["normal"]),
-                        constraint={k: c[k] for k in CONSTRAINT_KEYS}, episode=episode,
-                        duration_s=ep["steps"] * period_ns / 1e9, start_s=ep["start_step"] * period_ns / 1e9)
-            window = (ep["start_step"] * period_ns, (ep["start_step"] + ep["steps"]) * period_ns)
-            t0 = ep["start_step"] * period_ns / 1e9
-    joints = [str(j) for j in meta["joint_names"]]
-    n = len(joints)
-
-    series: Dict[str, _Series] = {}
-
-    def state_row(msg):
-        p, v = msg.position, msg.velocity
-        return (p[0], v[0], p[1], v[1])
-
-    def reference_row(msg):
-        pt = msg.points[0]
-        return (pt.positions[0], pt.velocities[0], pt.accelerations[0])
-
-    link_index: Dict[tuple, List[int]] = {}
-
-    def joint_states_row(msg):
-        names = tuple(msg.name)
-        idx = link_index.get(names)
-        if idx is None:
-            wanted = joints + [j + "_motor" for j in joints]
-            try:
-                idx = [names.index(j) for j in wanted]
-            except ValueError:
-                raise ValueError(f"{file}: {_JOINT_STATES}: joint names {list(names)} lack one of "
-                                 f"{wanted}") from None
-            link_index[names] = idx
-        e = msg.effort
-        return tuple(e[i] for i in idx)
-
-    def force_row(msg):
-        f = msg.wrench.force
-        return (f.x, f.y, f.z)
-
-    def point_row(msg):
-        p = msg.point
-        return (p.x, p.y, p.z)
-
     extract = {}
     for j in joints:
-        extract[f"/{j}/state"] = state_row
-        extract[f"/{j}/reference"] = reference_row
-    extract[_JOINT_STATES] = joint_states_row
-    extract[_CONSTRAINT_FORCE] = force_row
-    extract[_EE_ACTUAL] = point_row
-    extract[_EE_DESIRED] = point_row
-    for topic in extract:
-        series[topic] = _Series(topic)
+        extract[f"/{j}/state"] = _state_row
+        extract[f"/{j}/reference"] = _reference_row
+    extract[_JOINT_STATES] = _joint_states_row
+    extract[_CONSTRAINT_FORCE] = _force_row
+    extract[_EE_ACTUAL] = _point_row
+    extract[_EE_DESIRED] = _point_row
+    series = {topic: _Series(topic) for topic in extract}
     last_status = None
-
     try:
         with open(file, "rb") as stream:
             reader = make_reader(stream)
@@ -239,8 +253,6 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[i
                     last_status = msg
                     continue
                 s = series[channel.topic]
-                if window is not None and not window[0] <= _stamp_ns(msg) < window[1]:
-                    continue
                 try:
                     row = extract[channel.topic](msg)
                 except (IndexError, AttributeError) as exc:
@@ -252,12 +264,26 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[i
     except _read_errors() as exc:
         raise ValueError(f"{file}: unreadable MCAP ({type(exc).__name__}: {exc}); if the recording was "
                          "interrupted, run mcap_io.recover_mcap() on it") from None
+    return series, last_status
+
+
+def _assemble(file: Path, series: Dict[str, _Series], view: Dict[str, Any], strict: bool) -> Dict[str, np.ndarray]:
+    """The arrays of one episode (``view``) from the series of the whole file."""
+    meta, joints, period_ns, window = view["meta"], view["joints"], view["period_ns"], view["window"]
+    n = len(joints)
+
+    def inside(s: _Series) -> Tuple[List[int], List[Any]]:
+        if window is None:
+            return s.stamps, s.rows
+        keep = [i for i, t in enumerate(s.stamps) if window[0] <= t < window[1]]
+        return [s.stamps[i] for i in keep], [s.rows[i] for i in keep]
 
     # ---------------------------------------------------------------- steps
     base = series[f"/{joints[0]}/state"]
-    if not base.stamps:
+    base_stamps, _ = inside(base)
+    if not base_stamps:
         raise ValueError(f"{file}: topic /{joints[0]}/state has no messages: no steps recorded")
-    steps = np.array(sorted(base.stamps), dtype=np.int64)
+    steps = np.array(sorted(base_stamps), dtype=np.int64)
     dup = np.flatnonzero(np.diff(steps) == 0)
     if dup.size:
         raise ValueError(f"{file}: topic {base.topic}: step {_step_name(int(steps[dup[0]]), period_ns)} "
@@ -270,13 +296,15 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[i
                          f"(stamps must be {period_ns} ns apart)")
     S = len(steps)
 
-    def aligned(topic: str, width: int) -> np.ndarray:
-        s = series[topic]
+    def aligned(topic: str, width: int, pick=None) -> np.ndarray:
+        stamps_l, rows_l = inside(series[topic])
         out = np.full((S, width), np.nan)
-        if not s.stamps and not strict:
+        if not stamps_l and not strict:
             return out
-        stamps = np.asarray(s.stamps, dtype=np.int64)
-        rows = np.asarray(s.rows, dtype=float).reshape(len(s.rows), width)
+        if pick is not None:
+            rows_l = [pick(t, r) for t, r in zip(stamps_l, rows_l)]
+        stamps = np.asarray(stamps_l, dtype=np.int64)
+        rows = np.asarray(rows_l, dtype=float).reshape(len(rows_l), width)
         order = np.argsort(stamps, kind="stable")
         stamps, rows = stamps[order], rows[order]
         d = np.flatnonzero(np.diff(stamps) == 0)
@@ -298,6 +326,25 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[i
         out[pos] = rows
         return out
 
+    link_index: Dict[tuple, List[int]] = {}
+    wanted = joints + [j + "_motor" for j in joints]
+
+    def joint_efforts(stamp: int, row):
+        names, effort = row
+        idx = link_index.get(names)
+        if idx is None:
+            try:
+                idx = [names.index(j) for j in wanted]
+            except ValueError:
+                raise ValueError(f"{file}: {_JOINT_STATES}: joint names {list(names)} lack one of "
+                                 f"{wanted}") from None
+            link_index[names] = idx
+        try:
+            return tuple(effort[i] for i in idx)
+        except IndexError as exc:
+            raise ValueError(f"{file}: topic {_JOINT_STATES}: message stamped {stamp} ns lacks a field of "
+                             f"docs/interfaces.md ({exc})") from None
+
     arrays: Dict[str, np.ndarray] = {"t": steps / 1e9}
     cols = {key: np.full((S, n), np.nan) for key in
             ("q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u")}
@@ -308,7 +355,7 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[i
         cols["q_ref"][:, i], cols["dq_ref"][:, i], cols["ddq_ref"][:, i] = ref.T
     # /joint_states carries the drive torques (links) and the torques the plant applied (motors):
     # in lockstep those are the commands of step k; in realtime the latest command held at step k
-    efforts = aligned(_JOINT_STATES, 2 * n)
+    efforts = aligned(_JOINT_STATES, 2 * n, joint_efforts)
     cols["u"][:] = efforts[:, n:]
     arrays.update(cols)
     arrays["tau_fc"] = efforts[:, :n]
@@ -316,12 +363,11 @@ def arrays_from_mcap(path: PathLike, *, strict: bool = True, episode: Optional[i
     arrays["lambda"] = aligned(_CONSTRAINT_FORCE, 3) @ normal
     arrays["ee"] = aligned(_EE_ACTUAL, 3)
     arrays["ee_ref"] = aligned(_EE_DESIRED, 3)
-    arrays["phi"] = arrays["ee"] @ normal - _wall(meta["constraint"], arrays["t"] - t0)
+    arrays["phi"] = arrays["ee"] @ normal - _wall(meta["constraint"], arrays["t"] - view["t0"])
     arrays["dphi"] = np.full(S, np.nan)
     order = ("t", "q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u", "tau_fc",
              "lambda", "phi", "dphi", "ee", "ee_ref")
-    arrays = {k: arrays[k] for k in order}
-    return arrays, meta, _events(file, last_status)
+    return {k: arrays[k] for k in order}
 
 
 def _wall(c: Dict[str, Any], t: np.ndarray) -> np.ndarray:

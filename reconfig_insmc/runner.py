@@ -524,12 +524,11 @@ def _episode_metrics(out: Path, controller: str, duration: float, eps: list, ext
     import json
 
     from .experiments import metrics_for, run_meta
-    from .mcap_analysis import arrays_from_mcap
+    from .mcap_analysis import episode_arrays_from_mcap
     from .plotting import reconfiguration_figure
     from .simulation import save_timeseries
     per, runs, events = [], [], []
-    for i, ep in enumerate(eps):
-        arrays, meta, events = arrays_from_mcap(out / "run.mcap", episode=i)
+    for i, (ep, (arrays, meta, events)) in enumerate(zip(eps, episode_arrays_from_mcap(out / "run.mcap"))):
         cfg_i = load_arm_config(ep["config_path"])
         t0 = meta["start_s"]
         t1 = t0 + meta["duration_s"]
