@@ -100,6 +100,18 @@ def supervisor_gone() -> bool:
     return bool(pid) and os.getppid() != int(pid)
 
 
+def events_executor(context=None):
+    """rclpy's EventsExecutor (the nodes' executor), or a SingleThreadedExecutor where an older
+    rclpy has none. rclpy 7.1.6: spin it with spin_once in the main thread; its spin() delivers
+    no callbacks to a node with use_sim_time, and it cannot spin in a background thread."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
 def init_rclpy(node_name: str, args=None) -> bool:
     """rclpy.init without rclpy's own signal handlers (the caller uses :func:`stop_signals`).
 

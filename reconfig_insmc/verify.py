@@ -287,12 +287,8 @@ class _Replay:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node("replay_verify", context=self.ctx)
-        try:
-            from rclpy.experimental import EventsExecutor
-            self.executor = EventsExecutor(context=self.ctx)
-        except ImportError:  # pragma: no cover - older rclpy
-            from rclpy.executors import SingleThreadedExecutor
-            self.executor = SingleThreadedExecutor(context=self.ctx)
+        from .ros_common import events_executor
+        self.executor = events_executor(self.ctx)
         self.executor.add_node(self.node)
         from diagnostic_msgs.msg import DiagnosticStatus
 

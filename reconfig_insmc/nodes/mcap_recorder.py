@@ -393,15 +393,6 @@ class McapRecorder(Node):
         self.get_logger().info(f"closed {self.writer.path} ({self.writer.message_count} messages; {per_topic})")
 
 
-def _executor():
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    except ImportError:  # pragma: no cover - older rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor()
-
-
 def main(args=None) -> int:
     if not ros_common.init_rclpy(NODE_NAME, args):
         return EXIT_USAGE
@@ -410,7 +401,7 @@ def main(args=None) -> int:
     with ros_common.stop_signals() as interrupted:
         try:
             node = McapRecorder()
-            executor = _executor()
+            executor = ros_common.events_executor()
             executor.add_node(node)
             while not interrupted and not node.done.done() and rclpy.ok():
                 if ros_common.supervisor_gone():

@@ -207,7 +207,7 @@ def main(args=None) -> int:
     with rc.stop_signals() as stop:
         try:
             node = ModuleController()
-            executor = _executor()
+            executor = rc.events_executor()
             executor.add_node(node)
             # spin_once in a loop, not spin(): rclpy 7.1.6's EventsExecutor.spin() delivers no
             # callbacks to a node with use_sim_time (seen here); spin_once does.
@@ -231,15 +231,6 @@ def main(args=None) -> int:
                 node.destroy_node()
             rclpy.try_shutdown()
     return code
-
-
-def _executor():
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    except ImportError:  # pragma: no cover - older rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor()
 
 
 if __name__ == "__main__":

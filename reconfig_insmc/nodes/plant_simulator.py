@@ -807,7 +807,7 @@ def main(args=None) -> int:
     code = 0
     try:
         node = PlantSimulator()
-        executor = _executor()
+        executor = rc.events_executor()
         executor.add_node(node)
         node.executor = executor
         deadline = time.monotonic() + float(node.p["startup_timeout_s"])
@@ -842,15 +842,6 @@ def main(args=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
-
-
-def _executor():
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    except ImportError:  # pragma: no cover
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor()
 
 
 if __name__ == "__main__":
