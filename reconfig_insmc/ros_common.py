@@ -112,6 +112,26 @@ def events_executor(context=None):
         return SingleThreadedExecutor(context=context)
 
 
+def declare_parameters(node, spec: dict, dynamic=(), error=ValueError) -> dict:
+    """Declare every parameter of ``spec`` (name -> (default or Parameter.Type, description)) on
+    ``node`` and return their values; an unset typed parameter gives None. ``dynamic``: names
+    that accept int or float. A value of the wrong type raises ``error`` naming the parameter."""
+    from rclpy.exceptions import (InvalidParameterTypeException, ParameterException,
+                                  ParameterUninitializedException)
+    from rcl_interfaces.msg import ParameterDescriptor
+    values = {}
+    for name, (default, description) in spec.items():
+        descriptor = ParameterDescriptor(description=description, dynamic_typing=name in dynamic)
+        try:
+            node.declare_parameter(name, default, descriptor)
+            values[name] = node.get_parameter(name).value
+        except ParameterUninitializedException:
+            values[name] = None
+        except (InvalidParameterTypeException, ParameterException, TypeError, ValueError) as exc:
+            raise error(f"parameter {name!r}: {exc}") from None
+    return values
+
+
 def init_rclpy(node_name: str, args=None) -> bool:
     """rclpy.init without rclpy's own signal handlers (the caller uses :func:`stop_signals`).
 

@@ -24,11 +24,8 @@ import time
 from typing import Any, Dict
 
 import rclpy
-from rclpy.exceptions import (InvalidParameterTypeException, ParameterException,
-                              ParameterUninitializedException)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import ParameterDescriptor
 
 from reconfig_insmc import ros_common
 from reconfig_insmc.replay import Player, ReplayError
@@ -73,16 +70,7 @@ class McapPlayer(Node):
                                + (", in a loop until stopped" if p["loop"] else ""))
 
     def _read_parameters(self) -> Dict[str, Any]:
-        values: Dict[str, Any] = {}
-        for name, (default, description) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description, dynamic_typing=name in _NUMERIC)
-            try:
-                self.declare_parameter(name, default, descriptor)
-                values[name] = self.get_parameter(name).value
-            except ParameterUninitializedException:
-                values[name] = None
-            except (InvalidParameterTypeException, ParameterException, TypeError, ValueError) as exc:
-                raise ParameterError(f"parameter {name!r}: {exc}") from None
+        values: Dict[str, Any] = ros_common.declare_parameters(self, PARAMETERS, _NUMERIC, ParameterError)
         if not values["input"]:
             raise ParameterError("parameter 'input' (bag directory or .mcap file) is required: -p input:=<path>")
         for name in _NUMERIC:

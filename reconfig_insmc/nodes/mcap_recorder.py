@@ -43,12 +43,9 @@ import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import rclpy
-from rclpy.exceptions import (InvalidParameterTypeException, ParameterException,
-                              ParameterUninitializedException)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
-from rcl_interfaces.msg import ParameterDescriptor
 
 from reconfig_insmc import ros_common
 from reconfig_insmc.mcap_analysis import RUN_META_RECORD, add_run_meta
@@ -238,17 +235,7 @@ class McapRecorder(Node):
 
     # ------------------------------------------------------------------ parameters
     def _read_parameters(self):
-        values = {}
-        for name, (default, description) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description,
-                                             dynamic_typing=name == "finish_timeout_s")
-            try:
-                self.declare_parameter(name, default, descriptor)
-                values[name] = self.get_parameter(name).value
-            except ParameterUninitializedException:
-                values[name] = None
-            except (InvalidParameterTypeException, ParameterException, TypeError, ValueError) as exc:
-                raise ParameterError(f"parameter {name!r}: {exc}") from None
+        values = ros_common.declare_parameters(self, PARAMETERS, ("finish_timeout_s",), ParameterError)
         output = values["output"]
         if not output:
             raise ParameterError("parameter 'output' (bag directory) is required: -p output:=<dir>")
