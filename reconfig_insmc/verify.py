@@ -110,16 +110,14 @@ def load_recording(path) -> Recording:
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
+    from .bag_tools import BagToolsError, resolve
     from .mcap_analysis import episodes as run_episodes
     from .mcap_analysis import read_run_meta
-    from .mcap_io import McapIOError, _resolve_input
 
     try:
-        file = _resolve_input(path)
-    except McapIOError as exc:
+        file = resolve(path)
+    except BagToolsError as exc:
         raise VerifyInputError(str(exc)) from None
-    if not file.is_file():
-        raise VerifyInputError(f"{file}: not a file")
     try:
         meta = read_run_meta(file)
         eps_json = run_episodes(file)
