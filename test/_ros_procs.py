@@ -182,3 +182,18 @@ def assert_arrays_equal(got: dict, ref: dict, source: str, steps: int, t_offset:
     assert np.asarray(got["phi"]).shape == np.asarray(ref["phi"]).shape
     np.testing.assert_allclose(got["phi"], ref["phi"], rtol=0, atol=1e-12, err_msg=f"{source}: phi")
 
+
+def lease_domain(pool: range, start: int):
+    """A held runner.DomainLease on a ROS_DOMAIN_ID of ``pool`` (tried from index ``start`` on)
+    that no live node process uses, of any session."""
+    from reconfig_insmc.runner import DomainLease, RunError
+    for j in range(len(pool)):
+        i = pool[(start + j) % len(pool)]
+        if node_processes(i, session=None):
+            continue
+        try:
+            return DomainLease(i)
+        except RunError:
+            continue
+    raise AssertionError(f"no free ROS_DOMAIN_ID in {pool.start}..{pool.stop - 1}")
+

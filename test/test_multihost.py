@@ -76,7 +76,7 @@ from mcap.reader import make_reader  # noqa: E402
 from reconfig_insmc.config import load_arm_config  # noqa: E402
 from reconfig_insmc.mcap_analysis import arrays_from_mcap  # noqa: E402
 from reconfig_insmc.ros_common import SUPERVISOR_ENV, module_topics  # noqa: E402
-from reconfig_insmc.runner import DomainLease, RunError, run_meta_for, write_module_params  # noqa: E402
+from reconfig_insmc.runner import DomainLease, run_meta_for, write_module_params  # noqa: E402
 from reconfig_insmc.simulation import simulate  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -107,16 +107,7 @@ def lease_domain() -> DomainLease:
     """A held lease (the runner's lock files) on a domain of the pool that no node process uses.
     Namespaces do not separate domains completely: Fast DDS's shared-memory port files in
     /dev/shm are named after the domain's ports, whatever the namespace."""
-    start = os.getpid() % len(DOMAIN_POOL)
-    for j in range(len(DOMAIN_POOL)):
-        i = DOMAIN_POOL[(start + j) % len(DOMAIN_POOL)]
-        if node_processes(i, session=None):
-            continue
-        try:
-            return DomainLease(i)
-        except RunError:
-            continue
-    raise AssertionError(f"no free ROS_DOMAIN_ID in {DOMAIN_POOL.start}..{DOMAIN_POOL.stop - 1}")
+    return _ros_procs.lease_domain(DOMAIN_POOL, os.getpid() % len(DOMAIN_POOL))
 
 
 def host_env(domain_id: int, net: _netns.Network, host: str) -> dict:

@@ -141,6 +141,13 @@ def _module_cmd(params, name: str) -> list[str]:
             "-r", "__node:=controller", "--params-file", str(params)]
 
 
+def _start_module(params, name: str, did: int, log) -> subprocess.Popen:
+    """A module node started by hand in domain ``did`` (as a user would), output to ``log``."""
+    with open(log, "w") as out:
+        return subprocess.Popen(_module_cmd(params, name), cwd=ROOT, env=_node_env(did), stdout=out,
+                                stderr=subprocess.STDOUT)
+
+
 def _node_env(did: int) -> dict:
     env = cli_env()
     env.update(ROS_DOMAIN_ID=str(did), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -191,8 +198,7 @@ def test_starting_and_stopping_a_module_node_reconfigures_the_running_arm(tmp_pa
     extra = None
     try:
         wait_until(lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs)
-        extra = subprocess.Popen(_module_cmd(params, "joint3"), cwd=ROOT, env=_node_env(did),
-                                 stdout=open(tmp_path / "joint3.log", "w"), stderr=subprocess.STDOUT)
+        extra = _start_module(params, "joint3", did, tmp_path / "joint3.log")
         wait_until(lambda: "episode 1 at" in cli.sim_log(), 120, "the arm re-assembled with joint3", cli.p, cli.logs)
         time.sleep(1.0)
         _stop(extra)                       # SIGINT: the node announces 'leaving' and exits 0
@@ -234,9 +240,7 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         killed = target[0]
         os.kill(killed, signal.SIGKILL)
         wait_until(lambda: "module joint2 lost" in cli.sim_log(), 60, "the simulator to notice", cli.p, cli.logs)
-        restarted = subprocess.Popen(_module_cmd(cli.out / "params" / "joint2.yaml", "joint2"), cwd=ROOT,
-                                     env=_node_env(did), stdout=open(tmp_path / "joint2.log", "w"),
-                                     stderr=subprocess.STDOUT)
+        restarted = _start_module(cli.out / "params" / "joint2.yaml", "joint2", did, tmp_path / "joint2.log")
         code = cli.p.wait(timeout=300)
     finally:
         if restarted is not None:

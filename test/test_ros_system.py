@@ -43,7 +43,7 @@ from reconfig_insmc import ros_common  # noqa: E402
 from reconfig_insmc.config import load_arm_config  # noqa: E402
 from reconfig_insmc.experiments import metrics_for  # noqa: E402
 from reconfig_insmc.mcap_analysis import arrays_from_mcap  # noqa: E402
-from reconfig_insmc.runner import (DomainLease, RunError, Supervisor, run, run_meta_for,  # noqa: E402
+from reconfig_insmc.runner import (DomainLease, Supervisor, run, run_meta_for,  # noqa: E402
                                    ros_environment, write_module_params)
 from reconfig_insmc.simulation import load_timeseries, simulate  # noqa: E402
 
@@ -72,16 +72,7 @@ def leftovers_killed(domain_id: int) -> list[tuple[int, str]]:
 
 def lease_domain() -> DomainLease:
     """A held lease on a ROS_DOMAIN_ID of the pool that no live node process uses."""
-    start = next(_ROTATE)  # successive runs use successive domains
-    for j in range(len(DOMAIN_POOL)):
-        i = DOMAIN_POOL[(start + j) % len(DOMAIN_POOL)]
-        if node_processes(i, session=None):
-            continue
-        try:
-            return DomainLease(i)
-        except RunError:
-            continue
-    raise AssertionError(f"no free ROS_DOMAIN_ID in {DOMAIN_POOL.start}..{DOMAIN_POOL.stop - 1}")
+    return _ros_procs.lease_domain(DOMAIN_POOL, next(_ROTATE))  # successive runs, successive domains
 
 
 def free_domain() -> int:
