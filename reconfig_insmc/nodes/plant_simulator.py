@@ -445,7 +445,7 @@ class PlantSimulator(Node):
                     KeyValue(key="episode_time_s", value=f"{row['t']:.3f}"),
                     KeyValue(key="constraint_force_n", value=f"{row['lambda']:.4f}"),
                     KeyValue(key="constraint_violation_m", value=f"{row['phi']:.3e}"),
-                    KeyValue(key="events", value=str(len(self.all_events()))),
+                    KeyValue(key="events", value=str(self.event_count())),
                     KeyValue(key="lost_modules", value=",".join(lost)),
                     KeyValue(key="mode", value=self.p["mode"])]
         arr.status = [s]
@@ -538,9 +538,11 @@ class PlantSimulator(Node):
             if e_idx >= len(self.episodes):
                 continue
             t0 = self.episodes[e_idx]["start_step"] * self.core.h
-            ev += [PlantEvent(e.t + t0, e.kind, e.module, e.detail, e.count,
-                              None if e.t_end is None else e.t_end + t0) for e in plant_events]
+            ev += [_in_run_time(e, t0) for e in plant_events]
         return sorted(ev, key=lambda e: e.t)
+
+    def event_count(self) -> int:
+        return len(self.events_all) + sum(len(pe) for _, pe in self._episode_plant)
 
     def run(self) -> dict:
         h = self.core.h
@@ -586,7 +588,7 @@ class PlantSimulator(Node):
         while self._plant_seen < len(pe):
             e = pe[self._plant_seen]
             self._plant_seen += 1
-            self.publish_event(PlantEvent(e.t + t0, e.kind, e.module, e.detail))
+            self.publish_event(_in_run_time(e, t0))
 
     def _progress(self, k: int, steps: int, last: list) -> None:
         if self.p["progress"] and time.monotonic() - last[0] > 0.1:
@@ -777,6 +779,11 @@ class PlantSimulator(Node):
         values["controllers"] = json.dumps(self.controllers)
         values["lost_modules"] = ",".join(sorted(self.lost))
         self.status("finished" if not result.get("aborted") else "failed", values)
+
+
+def _in_run_time(e: PlantEvent, t0: float) -> PlantEvent:
+    """A plant event (episode time) in the run's sim time: the episode started at t0 (s)."""
+    return PlantEvent(e.t + t0, e.kind, e.module, e.detail, e.count, None if e.t_end is None else e.t_end + t0)
 
 
 def _latency_stats(prefix: str, latencies: list[float], missed: int) -> dict:
