@@ -333,9 +333,14 @@ class PlantSimulator(Node):
         for n in list(self.lost):
             if n not in self.present():
                 del self.lost[n]
-        self.assemble(layout)
-        self.prepare()
-        self.wait_for_matching(time.monotonic() + timeout, "reconfigure_timeout_s")
+        try:
+            self.assemble(layout)
+            self.prepare()
+            self.wait_for_matching(time.monotonic() + timeout, "reconfigure_timeout_s")
+        except ReconfigurationError:
+            raise
+        except StartupError as exc:   # mid-run: end the run as a failed re-assembly, recorded whole
+            raise ReconfigurationError(f"paused at t = {t:.4f} s: {exc}") from None
         self.begin_episode(k, f"re-assembled as {self.cfg.name} ({', '.join(self.names)}; was {', '.join(old)}): "
                               f"{reason}")
 
