@@ -28,9 +28,10 @@ multiple.
 same run split into its parts, each replayed on the full run's recording, one after the other in
 this process (so the percentages compare like with like):
 
-* control loop only: the reference generator (IK) at every t_k and the module controllers
+* control loop only: the reference track (IK at its knots) at every t_k and the module controllers
   stepped on the recorded measurements, no plant;
-* reference only (IK, and the desired end-effector position the loop records);
+* reference only (the track: IK, interpolation, the desired end-effector position the loop
+  records);
 * controllers only;
 * simulator side: ``SimulationCore.observe`` + ``apply`` (reference, measurements, plant
   integration) with the recorded (held) commands -- what the ROS plant_simulator computes per
@@ -71,11 +72,11 @@ from reconfig_insmc.core.controllers import (  # noqa: E402
     make_controller,
 )
 from reconfig_insmc.core.simulation import (  # noqa: E402
+    ReferenceTrack,
     SimulationCore,
     clear_shared_tracks,
     simulate,
 )
-from reconfig_insmc.core.trajectory import ReferenceGenerator  # noqa: E402
 
 TARGET_A = 10.0  # x real time, in-process A
 TARGET_C6 = 5.0  # x real time, in-process C6
@@ -134,17 +135,15 @@ def time_controllers(cfg, controller: str, arrays: dict) -> dict:
 
 
 def time_reference(cfg, arrays: dict) -> dict:
-    """Run the task planner: IK (y_r, dy_r, d2y_r) at every t_k, the desired end effector."""
-    rg = ReferenceGenerator(cfg)
-    ts = [float(t) for t in arrays["t"]]
-    yr = [None] * len(ts)
+    """Run the task planner: the reference track (IK at its knots, interpolated between)."""
+    track = ReferenceTrack(cfg)
+    n = len(arrays["t"])
+    yr = [None] * n
     t0 = time.perf_counter()
-    for k, t in enumerate(ts):
-        q, dq, ddq = rg(t)
-        rg.end_effector(q)
-        yr[k] = q
+    for k in range(n):
+        yr[k] = track.row(k)[0]
     wall = time.perf_counter() - t0
-    err = float(np.max(np.abs(np.array(yr) - arrays["q_ref"]))) if ts else 0.0
+    err = float(np.max(np.abs(np.array(yr) - arrays["q_ref"]))) if n else 0.0
     return {"wall_s": wall, "check_max_abs_dq_ref_rad": err}
 
 

@@ -17,6 +17,7 @@ from reconfig_insmc.core.arm import build_arm_model
 from reconfig_insmc.core.plant import Plant
 from reconfig_insmc.core.simulation import (
     ClosedLoop,
+    ReferenceTrack,
     SimulationCore,
     clear_shared_tracks,
     reference_key,
@@ -228,12 +229,15 @@ def test_shared_references_are_those_of_a_fresh_generator(cfg_a, cfg_b):
     again, _, _ = simulate(cfg_a, "insmc", 0.4)  # rows 0..299 shared, 300..399 computed
     for key in first:
         np.testing.assert_array_equal(first[key], again[key][:300], err_msg=key)
-    gen = ReferenceGenerator(cfg_a)
+    track = ReferenceTrack(cfg_a)  # a fresh track of its own
+    gen = ReferenceGenerator(cfg_a)  # and the exact IK at every step
     for k in range(400):
-        yr, dyr, ddyr = gen(k * h)
+        yr, dyr, ddyr, ee_ref, _ = track.row(k)
         np.testing.assert_array_equal(again["q_ref"][k], yr)
         np.testing.assert_array_equal(again["ddq_ref"][k], ddyr)
-        np.testing.assert_array_equal(again["ee_ref"][k], gen.end_effector(yr))
+        np.testing.assert_array_equal(again["ee_ref"][k], ee_ref)
+        np.testing.assert_array_equal(ee_ref, gen.end_effector(yr))
+        np.testing.assert_allclose(yr, gen(k * h)[0], rtol=0, atol=1e-12)
     loop = ClosedLoop(cfg_a, "insmc")  # its own track, like the ROS plant simulator's core
     for k in range(400):
         t, meas, refs = loop.observe(k)

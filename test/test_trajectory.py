@@ -78,3 +78,99 @@ def test_a_singular_newton_step_is_an_ik_error(monkeypatch):
     monkeypatch.setattr(gen, "_residual", singular)
     with pytest.raises(IKError, match="singular task Jacobian"):
         gen(0.0)
+
+
+def test_the_quintic_hermite_basis_reproduces_every_quintic():
+    """
+    Any polynomial of degree <= 5 is its own quintic Hermite interpolant (closed form).
+
+    The basis is checked on a random quintic against its values, rates and accelerations at
+    the samples of one interval, so a wrong coefficient in any of the 18 basis polynomials fails.
+    """
+    from reconfig_insmc.core.trajectory import quintic_hermite_basis
+
+    rng = np.random.default_rng(3)
+    c = rng.normal(size=6)
+    p = np.polynomial.Polynomial(c)
+    dp, ddp = p.deriv(), p.deriv(2)
+    t0, T, m = 0.37, 0.01, 10
+    b0, b1, b2 = quintic_hermite_basis(m)
+    knots = np.array([p(t0), T * dp(t0), T * T * ddp(t0),
+                      p(t0 + T), T * dp(t0 + T), T * T * ddp(t0 + T)])
+    ts = t0 + T * np.arange(m) / m
+    np.testing.assert_allclose(b0 @ knots, p(ts), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(b1 @ knots / T, dp(ts), rtol=0, atol=1e-11)
+    np.testing.assert_allclose(b2 @ knots / T ** 2, ddp(ts), rtol=0, atol=1e-8)
+    # the rows at s = 0 pick the first knot alone
+    np.testing.assert_array_equal(b0[0], [1, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(b1[0], [0, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(b2[0], [0, 0, 1, 0, 0, 0])
+
+
+def _exact_and_knots(cfg, seconds, knot_steps):
+    from reconfig_insmc.core.trajectory import KnotReference
+
+    h = cfg.simulation.control_period
+    steps = int(round(seconds / h))
+    exact = ReferenceGenerator(cfg)
+    ex = [exact(k * h) for k in range(steps)]
+    knots = KnotReference(ReferenceGenerator(cfg), h, knot_steps)
+    blocks = [knots.block(k0) for k0 in range(0, steps, knot_steps)]
+    got = [np.vstack([b[i] for b in blocks])[:steps] for i in range(3)]
+    want = [np.array([e[i] for e in ex]) for i in range(3)]
+    return got, want, knots
+
+
+@pytest.mark.parametrize("name", ["a", "b", "c3", "c6"])
+def test_interpolated_references_equal_the_exact_ik_to_its_tolerance(name):
+    """
+    The references solved every 10 steps and interpolated between equal a solve at every step.
+
+    Against a generator that solves every sample (3 s: the ramp-in, its end at 1 s and the
+    steady motion): positions to 1e-12 rad (the Newton tolerance is 1e-13), rates to 1e-9
+    rad/s, accelerations to 1e-6 rad/s^2 (the largest is about 1.5 rad/s^2); no interval
+    needed the exact fallback. docs/model.md ("Task") gives the measured errors.
+    """
+    cfg = load_arm_config(name)
+    (q, dq, ddq), (q0, dq0, ddq0), knots = _exact_and_knots(cfg, 3.0, 10)
+    np.testing.assert_allclose(q, q0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dq, dq0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ddq, ddq0, rtol=0, atol=1e-6)
+    assert knots.exact_intervals == 0
+    assert np.abs(ddq0).max() > 0.5  # the comparison is of a real motion
+
+
+def test_an_interval_the_interpolation_cannot_meet_is_solved_at_every_step():
+    """
+    Intervals that a fast task's interpolation cannot meet are solved at every step.
+
+    A task 20 times faster than A's fails the mid-interval residual check: those intervals are
+    solved exactly, so the references still equal the exact IK's; with the check switched off
+    they would not (the check is what keeps them).
+    """
+    from dataclasses import replace
+
+    cfg = load_arm_config("a")
+    fast = replace(cfg, task=replace(cfg.task, omega=20 * cfg.task.omega))
+    (q, dq, ddq), (q0, dq0, ddq0), knots = _exact_and_knots(fast, 1.5, 10)
+    assert knots.exact_intervals > 10
+    np.testing.assert_allclose(q, q0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ddq, ddq0, rtol=0, atol=1e-6)
+    from reconfig_insmc.core.trajectory import KnotReference
+
+    loose = KnotReference(ReferenceGenerator(fast), fast.simulation.control_period, 10,
+                          check_tol=np.inf)
+    Y = np.vstack([loose.block(k0)[0] for k0 in range(0, 1500, 10)])
+    assert np.abs(Y - q0).max() > 1e-10 and loose.exact_intervals == 0
+
+
+def test_knot_blocks_are_asked_for_in_order():
+    from reconfig_insmc.core.trajectory import KnotReference
+
+    cfg = load_arm_config("a")
+    knots = KnotReference(ReferenceGenerator(cfg), cfg.simulation.control_period, 10)
+    knots.block(0)
+    with pytest.raises(ValueError, match="reference block 30 asked for after 10"):
+        knots.block(30)
+    with pytest.raises(ValueError, match="knot_steps must be >= 1"):
+        KnotReference(ReferenceGenerator(cfg), cfg.simulation.control_period, 0)

@@ -22,7 +22,7 @@ import numpy as np
 from reconfig_insmc.core.config import ArmConfig
 from reconfig_insmc.core.controllers import JointReference, ModuleMeasurement, make_controller
 from reconfig_insmc.core.plant import Plant, PlantEvent, SimulationAborted
-from reconfig_insmc.core.trajectory import ReferenceGenerator
+from reconfig_insmc.core.trajectory import KnotReference, ReferenceGenerator
 
 TIMESERIES_FORMAT = "reconfig_insmc.timeseries/1"
 
@@ -94,24 +94,32 @@ class Recorder:
         return out
 
 
+REFERENCE_KNOT_STEPS = 10  # steps between exact IK solves (trajectory.KnotReference)
+
+
 class ReferenceTrack:
     """
     The task's references at t_k = k h, k = 0, 1, 2, ..., in order, from one generator.
 
     Row k is (y_r, dy_r, d2y_r, desired end-effector position, the modules' references) at
-    t_k. The generator warm-starts each sample from the one before, so row k depends on rows
-    0..k-1 having been computed by the same generator: a track computes them in that order,
-    once. ``keep=True`` keeps every row (for :func:`shared_track`) until
-    :meth:`forget_before` drops the old ones; otherwise only the last.
+    t_k. The IK is solved exactly every ``knot_steps`` steps and interpolated between
+    (:class:`~reconfig_insmc.core.trajectory.KnotReference`); the generator warm-starts each
+    solve from the one before, so row k depends on the rows before it having been computed by
+    the same generator: a track computes them in that order, once. ``keep=True`` keeps every
+    row (for :func:`shared_track`) until :meth:`forget_before` drops the old ones; otherwise
+    only the last.
     """
 
-    def __init__(self, cfg: ArmConfig, keep: bool = False):
+    def __init__(self, cfg: ArmConfig, keep: bool = False,
+                 knot_steps: int = REFERENCE_KNOT_STEPS):
         self.generator = ReferenceGenerator(cfg)
         self.h = cfg.simulation.control_period
+        self.knots = KnotReference(self.generator, self.h, knot_steps)
         self.keep = keep
         self.rows: list[tuple] = []
         self.next = 0  # the index of the next row the generator computes
         self.base = 0  # the index of rows[0] when rows are kept (those before were forgotten)
+        self._pending: list[tuple] = []  # the current block's rows not handed out, reversed
 
     def row(self, k: int) -> tuple:
         """Row k (computing the rows before it first, if they are not done yet)."""
@@ -124,16 +132,26 @@ class ReferenceTrack:
                 f"reference row {k} was not kept (the track keeps rows {self.base} to "
                 f"{self.next - 1})"
             )
-        gen, rows = self.generator, self.rows
+        rows, pending = self.rows, self._pending
         while self.next <= k:
-            yr, dyr, ddyr = gen(self.next * self.h)
-            r = (yr, dyr, ddyr, gen.end_effector(yr), tuple(references(yr, dyr, ddyr)))
+            if not pending:
+                pending += reversed(self._block_rows(self.next))
+            r = pending.pop()
             if self.keep:
                 rows.append(r)
             else:
                 rows[:] = [r]
             self.next += 1
         return rows[-1]
+
+    def _block_rows(self, k0: int) -> list[tuple]:
+        """Return the rows of the knot interval that starts at step k0."""
+        Y, D, A = self.knots.block(k0)
+        ee = self.generator.end_effector
+        return [
+            (y, d, a, ee(y), tuple(map(JointReference, yl, dl, al)))
+            for y, d, a, yl, dl, al in zip(Y, D, A, Y.tolist(), D.tolist(), A.tolist())
+        ]
 
     def forget_before(self, k: int) -> None:
         """

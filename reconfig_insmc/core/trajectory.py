@@ -180,3 +180,100 @@ class ReferenceGenerator:
         """End-effector position (m, world) at link angles q."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return self.data.oMf[self.arm.ee_frame].translation.copy()
+
+
+def quintic_hermite_basis(steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return the quintic Hermite basis at s = m / steps, m = 0 .. steps-1, and two derivatives.
+
+    Each is a (steps, 6) array whose columns weigh (y0, T y0', T^2 y0'', y1, T y1', T^2 y1'')
+    of the knots at s = 0 and s = 1 (T: the knot interval, s). Row m of the first gives y(s_m);
+    of the second, T y'(s_m); of the third, T^2 y''(s_m). The quintic matches value, rate and
+    acceleration at both knots, as joint_trajectory_controller's quintic spline does.
+    """
+    s = np.arange(steps, dtype=float) / steps
+    s2, s3, s4, s5 = s * s, s ** 3, s ** 4, s ** 5
+    value = np.stack([
+        1.0 - 10.0 * s3 + 15.0 * s4 - 6.0 * s5,
+        s - 6.0 * s3 + 8.0 * s4 - 3.0 * s5,
+        0.5 * (s2 - 3.0 * s3 + 3.0 * s4 - s5),
+        10.0 * s3 - 15.0 * s4 + 6.0 * s5,
+        -4.0 * s3 + 7.0 * s4 - 3.0 * s5,
+        0.5 * (s3 - 2.0 * s4 + s5),
+    ], axis=1)
+    rate = np.stack([
+        -30.0 * s2 + 60.0 * s3 - 30.0 * s4,
+        1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s4,
+        s - 4.5 * s2 + 6.0 * s3 - 2.5 * s4,
+        30.0 * s2 - 60.0 * s3 + 30.0 * s4,
+        -12.0 * s2 + 28.0 * s3 - 15.0 * s4,
+        1.5 * s2 - 4.0 * s3 + 2.5 * s4,
+    ], axis=1)
+    acc = np.stack([
+        -60.0 * s + 180.0 * s2 - 120.0 * s3,
+        -36.0 * s + 96.0 * s2 - 60.0 * s3,
+        1.0 - 9.0 * s + 18.0 * s2 - 10.0 * s3,
+        60.0 * s - 180.0 * s2 + 120.0 * s3,
+        -24.0 * s + 84.0 * s2 - 60.0 * s3,
+        3.0 * s - 12.0 * s2 + 10.0 * s3,
+    ], axis=1)
+    return value, rate, acc
+
+
+class KnotReference:
+    """
+    The generator's references at t_k = k h, solved exactly every ``knot_steps`` steps.
+
+    Between two knots the samples are the quintic Hermite interpolant of the knots' (y_r,
+    dy_r, d2y_r), evaluated as three small matrix products, instead of a Newton solve each:
+    the IK is the costliest part of a step otherwise. Each interval is checked: the task
+    residual |F(y_r) - [d, s_d, r]| of its middle sample must be below ``check_tol`` (m, rad),
+    and an interval that fails (a fast task, or a kink such as the end of a ramp inside it)
+    is solved exactly at every sample instead. ``knot_steps = 1`` solves every sample.
+    The interpolation error is measured in docs/model.md ("Task").
+    """
+
+    def __init__(self, generator: ReferenceGenerator, h: float, knot_steps: int,
+                 check_tol: float = 1e-12):
+        if knot_steps < 1:
+            raise ValueError(f"knot_steps must be >= 1, not {knot_steps}")
+        self.gen, self.h, self.m = generator, h, int(knot_steps)
+        self.check_tol = check_tol
+        self.T = self.m * h
+        b0, b1, b2 = quintic_hermite_basis(self.m)
+        self._basis = np.vstack([b0, b1 / self.T, b2 / (self.T * self.T)])
+        self._knot = None  # (k, y_r, dy_r, d2y_r) of the last knot solved
+        self.exact_intervals = 0  # intervals that failed the check and were solved per sample
+
+    def block(self, k0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        (y_r, dy_r, d2y_r) of steps k0 .. k0+knot_steps-1, as (knot_steps, n) arrays.
+
+        Blocks must be asked for in order, k0 = 0, knot_steps, 2 knot_steps, ...
+        """
+        gen, h, m = self.gen, self.h, self.m
+        if self._knot is None or self._knot[0] != k0:
+            if k0 != 0 and self._knot is not None:
+                raise ValueError(f"reference block {k0} asked for after {self._knot[0]}")
+            self._knot = (k0, *gen(k0 * h))
+        if m == 1:
+            _, y0, d0, a0 = self._knot
+            self._knot = (k0 + 1, *gen((k0 + 1) * h))
+            return y0[None, :], d0[None, :], a0[None, :]
+        _, y0, d0, a0 = self._knot
+        y1, d1, a1 = gen((k0 + m) * h)
+        T = self.T
+        coef = np.stack([y0, T * d0, (T * T) * a0, y1, T * d1, (T * T) * a1])
+        out = self._basis @ coef
+        Y, D, A = out[:m], out[m:2 * m], out[2 * m:]
+        Y[0], D[0], A[0] = y0, d0, a0  # the knot itself, exactly
+        mid = m // 2
+        val = gen.targets((k0 + mid) * h)[0]
+        F = gen._residual(Y[mid], val)[0]
+        if not max(map(abs, F.tolist())) < self.check_tol:
+            self.exact_intervals += 1
+            for j in range(1, m):
+                Y[j], D[j], A[j] = gen((k0 + j) * h)
+            y1, d1, a1 = gen((k0 + m) * h)  # the next knot again, warm-started from k0+m-1
+        self._knot = (k0 + m, y1, d1, a1)
+        return Y, D, A
