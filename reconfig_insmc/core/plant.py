@@ -248,9 +248,13 @@ class Plant:
             self._gen,
         )
         if code:
-            i = code - 1
-            exc = HarmonicDriveOverload(dtheta, self.drives[i].limit, "true drive")
-            raise SimulationAborted(PlantEvent(self.t, "hd_overload", self.names[i], str(exc)))
+            self._overload(code, dtheta)
+
+    def _overload(self, code: int, dtheta: float) -> None:
+        """Raise the named hd_overload of module code - 1 at torsion dtheta (rad)."""
+        i = code - 1
+        exc = HarmonicDriveOverload(dtheta, self.drives[i].limit, "true drive")
+        raise SimulationAborted(PlantEvent(self.t, "hd_overload", self.names[i], str(exc)))
 
     def _generalized_forces(self, ql: list, vl: list, tau_motor) -> list:
         """
@@ -480,22 +484,31 @@ class Plant:
         xs = self._xs
         q, v = xs[:nq], xs[nq:]  # views of the stage state
         tm = np.array(tau, dtype=float)
-        stage, dyn, finish = self._stage, self._dynamics, self._kernel.finish
-        kk = self._kk
+        dyn, finish, stage = self._dynamics, self._kernel.finish, self._kernel.stage
+        kk, zeros, gen, idx, par, drv = self._kk, self._zeros, self._gen, self._idx, self._par, \
+            self._drv
         first = None
         for j in range(n):
             t = t0 + j * h
             self.t = t
-            stage(x, 0, 0.0, self._zeros, tm)
-            a, lam, taus, p, phi, dphi = dyn(t, q, v, self._gen, first is None)
+            code, dth = stage(x, kk, 0, 0.0, zeros, xs, nq, tm, idx, par, drv, gen)
+            if code:
+                self._overload(code, dth)
+            a, lam, taus, p, phi, dphi = dyn(t, q, v, gen, first is None)
             if first is None:
                 first = (lam, taus, p, phi, dphi)
-            stage(x, 1, hh, a, tm)
-            a = dyn(t + hh, q, v, self._gen, False)[0]
-            stage(x, 2, hh, a, tm)
-            a = dyn(t + hh, q, v, self._gen, False)[0]
-            stage(x, 3, h, a, tm)
-            a = dyn(t + h, q, v, self._gen, False)[0]
+            code, dth = stage(x, kk, 1, hh, a, xs, nq, tm, idx, par, drv, gen)
+            if code:
+                self._overload(code, dth)
+            a = dyn(t + hh, q, v, gen, False)[0]
+            code, dth = stage(x, kk, 2, hh, a, xs, nq, tm, idx, par, drv, gen)
+            if code:
+                self._overload(code, dth)
+            a = dyn(t + hh, q, v, gen, False)[0]
+            code, dth = stage(x, kk, 3, h, a, xs, nq, tm, idx, par, drv, gen)
+            if code:
+                self._overload(code, dth)
+            a = dyn(t + h, q, v, gen, False)[0]
             out = np.empty(2 * nq)
             finish(x, kk, a, xs, nq, h6, out)
             x = out
