@@ -160,6 +160,7 @@ def ros_run(
         "latency_max_us",
         "missed_deadlines",
         "overruns",
+        "cpu_steal_pct",
     ):
         if k in ros:
             res[k] = ros[k]
@@ -253,7 +254,8 @@ def table(res: dict) -> str:
                 f"realtime A, {label}: latency p50 {fmt(rt.get('latency_p50_us'), '.0f')} us; "
                 f"{fmt(rt.get('missed_deadlines'), 'd')} of {rt['steps'] * rt['modules']} "
                 f"commands missed their deadline, {fmt(rt.get('overruns'), 'd')} of "
-                f"{rt['steps']} steps overran"
+                f"{rt['steps']} steps overran; the hypervisor took "
+                f"{fmt(rt.get('cpu_steal_pct'), '.1f')} % of the CPUs' time meanwhile (steal)"
             )
     for key, label in (("floor_lockstep_a", "lockstep A"), ("floor_lockstep_c6", "lockstep C6"),
                        ("floor_realtime_a", "realtime A")):

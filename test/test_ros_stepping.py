@@ -45,3 +45,40 @@ def test_bursts_of_overruns_are_one_event_each(policy):
     ]
     assert sum(e.count for e in ev) == rt.overruns == sum(pattern)
     assert "up to 4.00 ms" in ev[0].detail and f"policy {policy}" in ev[0].detail
+
+
+def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, tmp_path):
+    """
+    cpu_steal_s reads the 8th number of /proc/stat's cpu line (USER_HZ ticks).
+
+    A realtime run reports it as ``cpu_steal_pct``: steal seconds over stepping seconds times
+    the CPUs; a machine without /proc/stat reports nothing rather than 0.
+    """
+    import builtins
+    import io
+
+    from reconfig_insmc.ros import sim_stepping
+
+    real_open = builtins.open
+    ticks = iter([250, 250 + 2 * sim_stepping._USER_HZ])
+
+    def fake_open(path, *a, **k):
+        if path == "/proc/stat":
+            return io.BytesIO(b"cpu  10 0 20 30 1 0 2 %d 0 0\ncpu0 1 2 3\n" % next(ticks))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", fake_open)
+    assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ)
+    assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ + 2.0)
+    rt = Realtime(_Sim("reanchor"))
+    rt.steal_s, rt.steal_wall_s = 0.5, 10.0
+    assert rt.stats()["cpu_steal_pct"] == pytest.approx(100 * 0.5 / (10.0 * sim_stepping._NCPU))
+
+    def no_proc(path, *a, **k):
+        if path == "/proc/stat":
+            raise FileNotFoundError(path)
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", no_proc)
+    assert sim_stepping.cpu_steal_s() is None
+    assert "cpu_steal_pct" not in Realtime(_Sim("reanchor")).stats()

@@ -11,6 +11,7 @@ deadline. Both return ``(next step, why they stopped, abort event, statistics)``
 from __future__ import annotations
 
 import gc
+import os
 import time
 from collections import deque
 
@@ -171,6 +172,8 @@ class Realtime(Stepper):
         self.overruns = 0
         self.policy = sim.p["realtime_overrun_policy"]
         self._burst: list | None = None  # [t of the first overrun, count, t of the last, late]
+        self.steal_s = 0.0  # the machine's steal time while stepping (cpu_steal_s)
+        self.steal_wall_s = 0.0
 
     def _overrun(self, t: float, late: float) -> None:
         b = self._burst
@@ -206,11 +209,17 @@ class Realtime(Stepper):
         start = time.perf_counter() + 0.05 - k * self.sim.core.h
         gc_was_enabled = gc.isenabled()
         gc.disable()  # the collector runs in the time to spare before a tick (_collect)
+        steal0, wall0 = cpu_steal_s(), time.monotonic()
         try:
-            return self._run(k, steps, start)
+            out = self._run(k, steps, start)
         finally:
             if gc_was_enabled:
                 gc.enable()
+        steal1 = cpu_steal_s()
+        if steal0 is not None and steal1 is not None:
+            self.steal_s += steal1 - steal0
+            self.steal_wall_s += time.monotonic() - wall0
+        return (*out, self.stats())
 
     def _run(self, k: int, steps: int, start: float):
         sim = self.sim
@@ -299,7 +308,7 @@ class Realtime(Stepper):
                     later.popleft()()
                 self._end_burst()
                 sim.episodes.flush()
-                return k, "aborted", exc.event, self.stats()
+                return k, "aborted", exc.event
             pending = (k, k_ns, row)
             if shared:
                 sim.publish_outputs(*pending, later=later.append)
@@ -325,7 +334,7 @@ class Realtime(Stepper):
             lambda: all(sim.cmd_stamp[i] >= last_ns for i in live), time.monotonic() + 2.0
         )
         sim.spin_until(lambda: False, time.monotonic() + 0.02)
-        return k, reason or "end", None, self.stats()
+        return k, reason or "end", None
 
     def stats(self) -> dict:
         """Return latency percentiles, missed deadlines and overruns, overall and per module."""
@@ -334,6 +343,8 @@ class Realtime(Stepper):
         for name, lat in self.latency_by_name.items():
             out.update(latency_stats(f"{name}.", lat, self.missed.get(name, 0)))
         out["overruns"] = self.overruns
+        if self.steal_wall_s > 0:  # the CPU time the hypervisor took from this machine
+            out["cpu_steal_pct"] = 100.0 * self.steal_s / (self.steal_wall_s * _NCPU)
         return out
 
 
@@ -347,6 +358,28 @@ def _collect() -> None:
 _GC_YOUNG, _GC_MIDDLE = gc.get_threshold()[:2]
 #: the spare time before a tick that a piece of deferred work needs to start (s)
 _LATER_NEEDS_S = 3e-4
+
+
+_NCPU = os.cpu_count() or 1
+_USER_HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def cpu_steal_s() -> float | None:
+    """
+    Return the steal time of all CPUs since boot (s), from /proc/stat; None where there is none.
+
+    Steal is time a virtual machine's CPUs were ready to run but the hypervisor ran something
+    else: a step that loses it looks like a stall of the step's own code (CPU time equal to
+    wall time inside the guest). A realtime run reports it beside its overruns.
+    """
+    try:
+        with open("/proc/stat", "rb") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != b"cpu":
+        return None
+    return int(fields[8]) / _USER_HZ
 
 
 def latency_stats(prefix: str, latencies: list[float], missed: int) -> dict:
