@@ -79,6 +79,53 @@ def test_one_process_realtime_run_applies_the_commands(tmp_path):
     assert u.shape == (500, 2) and (u != 0).any(axis=0).all()  # both modules' torques applied
 
 
+def test_one_process_realtime_takes_only_the_commands_made_by_the_deadline(tmp_path):
+    """
+    With every node in one process, a command computed after its deadline is missed.
+
+    realtime_deadline_fraction = 0 puts the deadline at the tick, before any module has seen
+    its state: every command is late, so every step counts as missed for both modules and
+    integrates with the module's previous command (the torque applied at step k is an earlier
+    command, never the one stamped k). Before, the commands the modules computed while the
+    simulator drained its queue after the deadline counted as on time and were applied.
+    """
+    from reconfig_insmc.analysis.recordings import run_status
+    from reconfig_insmc.bag.reader import read_messages
+
+    steps = 300
+    specs = arm_plan("a", "insmc", "realtime", steps * 1e-3, record=True, output=tmp_path)
+    for s in specs:
+        write_params_file(s)
+    plan = host_plan(specs)
+    sim = next(n for n in plan["nodes"] if n["role"] == "simulator")
+    sim["ros_args"] += ["-p", "realtime_deadline_fraction:=0.0"]
+    (tmp_path / "plan.json").write_text(json.dumps(plan))
+    did = system.free_domain()
+    try:
+        p = subprocess.run(
+            [sys.executable, "-m", "reconfig_insmc.ros.arm_host", str(tmp_path / "plan.json")],
+            env=ros_environment(did), capture_output=True, text=True, timeout=120,
+            stdin=subprocess.DEVNULL,
+        )
+    finally:
+        left = system.leftovers_killed(did)
+    assert left == [] and p.returncode == 0, p.stderr[-2000:]
+    status = run_status(tmp_path / "run.mcap")
+    assert int(status["missed_deadlines"]) == 2 * steps, status
+    arrays, _, _ = arrays_from_mcap(tmp_path / "run.mcap")
+    for i, name in enumerate(("joint1", "joint2")):
+        cmd = {
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m.effort[0]
+            for _, _, _, m in read_messages(tmp_path / "run.mcap", topics=[f"/{name}/command"])
+        }
+        c = [cmd[k * 10**6] for k in range(steps)]
+        u = arrays["u"][:, i]
+        assert u[0] == 0.0 and len(c) == steps and len(set(c)) > steps // 2  # they change
+        # never the step's own command, always an earlier one (how much earlier depends on
+        # the machine's load: the modules compute in the time the simulator leaves them)
+        assert all(u[k] != c[k] and u[k] in c[:k] for k in range(1, steps))
+
+
 @pytest.fixture(scope="module")
 def host_graph(tmp_path_factory):
     """Start arm_host for a long run of A and probe the ROS graph while it steps."""

@@ -220,6 +220,8 @@ class PlantSimulator(Node):
         self._slot = {n: i for i, n in enumerate(names)}
         self.cmd_stamp = [-1] * len(names)
         self.cmd_u = [0.0] * len(names)
+        self.cmd_prev_u = [0.0] * len(names)  # the command before cmd_u (a late one's step)
+        self.cmd_wall = [0.0] * len(names)  # perf_counter time cmd_u was taken (s)
         self._drain = 4 * len(names) + 4  # callbacks taken per missed deadline
 
     def on_recorder_matched(self, msg: DiagnosticStatus) -> None:
@@ -251,8 +253,11 @@ class PlantSimulator(Node):
             now = time.perf_counter()
             if stamp < self.cmd_stamp[i]:
                 return  # an older step's command, overtaken: never go back
+            if stamp != self.cmd_stamp[i]:
+                self.cmd_prev_u[i] = self.cmd_u[i]
             self.cmd_stamp[i] = stamp
             self.cmd_u[i] = effort[0]
+            self.cmd_wall[i] = now
             if on_command is not None:
                 on_command(name, stamp, now)
 

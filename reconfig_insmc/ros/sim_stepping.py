@@ -286,12 +286,14 @@ class Realtime(Stepper):
                 sim.publish_outputs(*pending)
                 pending = None
             stamps = sim.cmd_stamp
+            deadline = tick + frac * h
             sim.spin_until(
-                lambda: all(s == k_ns for s in stamps), tick + frac * h, clock=time.perf_counter
+                lambda: all(s == k_ns for s in stamps), deadline, clock=time.perf_counter
             )
             now = time.perf_counter()
             for i in range(n):
-                if stamps[i] != k_ns:  # step k integrates with an older command
+                late = shared and stamps[i] == k_ns and sim.cmd_wall[i] > deadline
+                if stamps[i] != k_ns or late:  # step k integrates with an older command
                     missed[names[i]] = missed.get(names[i], 0) + 1
                 if stamps[i] != seen[i]:
                     seen[i] = stamps[i]
@@ -300,7 +302,10 @@ class Realtime(Stepper):
                         self.rejoin_check(i, k_ns, k * h)
                 elif names[i] not in lost and now - last_cmd_wall[i] > timeout:
                     self.lose(i, k * h, f"no command for {timeout:g} s")
-                u[i] = sim.held_u[names[i]] if names[i] in lost else sim.cmd_u[i]
+                if names[i] in lost:
+                    u[i] = sim.held_u[names[i]]
+                else:
+                    u[i] = sim.cmd_prev_u[i] if late else sim.cmd_u[i]
             try:
                 row = core.apply(k - k0, list(u), meas)
             except SimulationAborted as exc:
