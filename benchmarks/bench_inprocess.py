@@ -9,7 +9,7 @@ Speed of the in-process simulation against its targets, and where its time goes.
     python benchmarks/bench_inprocess.py --json /tmp/inprocess.json
 
 Target rows (the default), each a multiple of real time from ``counters.wall_time_s`` of
-``simulate`` (the loop itself, without the set-up), the median and the best of ``--repeat``
+``simulate`` (the loop itself, without the set-up), the median and the best of ``--repeat`` (5)
 runs, each run cold (the process's shared references cleared first, so the inverse kinematics
 is computed as in a single run):
 
@@ -404,8 +404,10 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--repeat",
         type=int,
-        default=3,
-        help="runs per target row; --split: the fastest of N rounds of each part (default 3)",
+        default=None,
+        help="cold runs per target row (default 5: their median is judged; one run moves by "
+        "tens of percent on these machines); --split: the fastest of N rounds of each part "
+        "(default 3)",
     )
     ap.add_argument(
         "--mc-samples",
@@ -424,11 +426,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not args.duration > 0:
         ap.error("--duration must be > 0")
-    if args.repeat < 1 or args.mc_samples < 1:
+    if (args.repeat is not None and args.repeat < 1) or args.mc_samples < 1:
         ap.error("--repeat and --mc-samples must be >= 1")
     if args.split:
         cfg = load_arm_config(args.config)
-        res = measure(cfg, args.controller, args.duration, args.repeat)
+        res = measure(cfg, args.controller, args.duration, args.repeat or 3)
         print(report(res))
         if args.profile or args.profile_out:
             print(
@@ -440,7 +442,8 @@ def main(argv=None) -> int:
         load = os.getloadavg()
         res = {}
         for key in ("a", "c6"):
-            res[key] = cold_runs(load_arm_config(key), args.controller, args.duration, args.repeat)
+            res[key] = cold_runs(load_arm_config(key), args.controller, args.duration,
+                                 args.repeat or 5)
         if not args.skip_mc:
             res["montecarlo"] = montecarlo_throughput(args.mc_samples)
         print(target_report(res, load))
