@@ -64,7 +64,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
-from _common import fmt  # noqa: E402
+from _common import StealMeter, fmt  # noqa: E402
 from reconfig_insmc.core.config import load_arm_config  # noqa: E402
 from reconfig_insmc.core.controllers import (  # noqa: E402
     JointReference,
@@ -313,17 +313,19 @@ def cold_runs(cfg, controller: str, duration: float, repeat: int) -> dict:
     """Return ``repeat`` cold runs' multiples of real time (wall and CPU time of the loop)."""
     simulate(cfg, controller, min(0.5, duration))  # warm-up: imports, allocator, caches
     wall, cpu = [], []
-    for _ in range(max(1, repeat)):
-        clear_shared_tracks()  # a single run's cost: its inverse kinematics included
-        c0 = time.process_time()
-        arrays, events, counters = simulate(cfg, controller, duration)
-        cpu_s = time.process_time() - c0
-        sim_s = counters["control_steps"] * cfg.simulation.control_period
-        wall.append(sim_s / counters["wall_time_s"])
-        cpu.append(sim_s / cpu_s)
-        if counters["aborted"]:
-            raise RuntimeError(f"{cfg.name}: the run aborted: {counters['aborted']}")
+    with StealMeter() as steal:
+        for _ in range(max(1, repeat)):
+            clear_shared_tracks()  # a single run's cost: its inverse kinematics included
+            c0 = time.process_time()
+            arrays, events, counters = simulate(cfg, controller, duration)
+            cpu_s = time.process_time() - c0
+            sim_s = counters["control_steps"] * cfg.simulation.control_period
+            wall.append(sim_s / counters["wall_time_s"])
+            cpu.append(sim_s / cpu_s)
+            if counters["aborted"]:
+                raise RuntimeError(f"{cfg.name}: the run aborted: {counters['aborted']}")
     return {
+        "steal_pct": steal.pct,
         "config": cfg.name,
         "modules": cfg.n,
         "controller": controller,
@@ -341,7 +343,8 @@ def montecarlo_throughput(samples: int, jobs: int = MC_JOBS) -> dict:
 
     cfg = load_arm_config("a")
     c0 = time.process_time()
-    res = run_montecarlo(cfg, samples, seed=0, jobs=jobs, duration=MC_DURATION)
+    with StealMeter() as steal:
+        res = run_montecarlo(cfg, samples, seed=0, jobs=jobs, duration=MC_DURATION)
     thr = res["sim_s"] / res["wall_time_s"]
     total = MC_SAMPLES * MC_CONTROLLERS * MC_DURATION
     aborted = sum(1 for r in res["rows"] if r.get("aborted"))
@@ -355,6 +358,7 @@ def montecarlo_throughput(samples: int, jobs: int = MC_JOBS) -> dict:
         "parent_cpu_s": time.process_time() - c0,
         "sim_s_per_wall_s": thr,
         "projected_wall_s": total / thr if thr > 0 else None,
+        "steal_pct": steal.pct,
     }
 
 
@@ -367,7 +371,8 @@ def target_report(rows: dict, load: tuple) -> str:
     L = [
         "in-process simulation against its targets (issue 10); "
         f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores",
-        "| what | measured: median [best] of cold runs; CPU-time multiple | target | result |",
+        "| what | measured: median [best] of cold runs; CPU-time multiple; steal | target "
+        "| result |",
         "|---|---|---|---|",
     ]
     for key, target in (("a", TARGET_A), ("c6", TARGET_C6)):
@@ -377,8 +382,9 @@ def target_report(rows: dict, load: tuple) -> str:
         L.append(
             f"| in-process {r['config']} ({r['modules']} modules, {r['controller']}, "
             f"{r['duration_s']:g} s) | {r['realtime_factor_median']:.2f}x "
-            f"[{r['realtime_factor_best']:.2f}x]; CPU {r['cpu_realtime_factor_median']:.2f}x "
-            f"| >= {target:g}x | {verdict(r['realtime_factor_median'] >= target)} |"
+            f"[{r['realtime_factor_best']:.2f}x]; CPU {r['cpu_realtime_factor_median']:.2f}x; "
+            f"steal {fmt(r.get('steal_pct'), '.1f')} % | >= {target:g}x "
+            f"| {verdict(r['realtime_factor_median'] >= target)} |"
         )
     mc = rows.get("montecarlo")
     if mc is not None:
@@ -387,7 +393,8 @@ def target_report(rows: dict, load: tuple) -> str:
             f"| Monte-Carlo A, {mc['samples']} samples x 2 controllers x {MC_DURATION:g} s, "
             f"{mc['jobs']} jobs | {mc['sim_s_per_wall_s']:.1f} sim s per wall s "
             f"({mc['sim_s']:g} sim s in {mc['wall_s']:.1f} s); {MC_SAMPLES} samples: "
-            f"{mc['projected_wall_s']:.0f} s | <= {MC_LIMIT_S:g} s (>= {need:.1f} sim s/s) "
+            f"{mc['projected_wall_s']:.0f} s; steal {fmt(mc.get('steal_pct'), '.1f')} % "
+            f"| <= {MC_LIMIT_S:g} s (>= {need:.1f} sim s/s) "
             f"| {verdict(mc['projected_wall_s'] <= MC_LIMIT_S)} |"
         )
     return "\n".join(L)

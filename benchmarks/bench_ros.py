@@ -40,7 +40,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import fmt, ros_env_defaults  # noqa: E402
+from _common import StealMeter, fmt, ros_env_defaults  # noqa: E402
 
 #: the targets of the table (issue 10): key -> (label, comparison, target, unit)
 TARGETS = {
@@ -102,17 +102,19 @@ def ros_run(
         res["attempts"] = attempt
         t0 = time.monotonic()
         try:
-            run(
-                config,
-                controller,
-                duration,
-                mode,
-                out,
-                startup_timeout=startup_timeout,
-                quiet=True,
-                overwrite=True,
-                processes=processes,
-            )
+            with StealMeter() as steal:  # the whole run, start-up included
+                run(
+                    config,
+                    controller,
+                    duration,
+                    mode,
+                    out,
+                    startup_timeout=startup_timeout,
+                    quiet=True,
+                    overwrite=True,
+                    processes=processes,
+                )
+            res["run_steal_pct"] = steal.pct
             res["wall_outer_s"] = time.monotonic() - t0
             m = json.loads((out / "metrics.json").read_text())
             ros = m.get("ros", {})
@@ -257,6 +259,18 @@ def table(res: dict) -> str:
                 f"{rt['steps']} steps overran; the hypervisor took "
                 f"{fmt(rt.get('cpu_steal_pct'), '.1f')} % of the CPUs' time meanwhile (steal)"
             )
+    steal = []
+    for key, label in (
+        ("realtime_a", "realtime A"), ("lockstep_a", "lockstep A"),
+        ("lockstep_c6", "lockstep C6"), ("realtime_a_per_node", "per node: realtime A"),
+        ("lockstep_a_per_node", "lockstep A"), ("lockstep_c6_per_node", "lockstep C6"),
+    ):
+        steal.append(f"{label} {fmt(res.get(key, {}).get('run_steal_pct'), '.1f')} %")
+    ip = res.get("inprocess", {})
+    for key, label in (("a", "in-process A"), ("c6", "C6"), ("montecarlo", "Monte-Carlo")):
+        steal.append(f"{label} {fmt((ip.get(key) or {}).get('steal_pct'), '.1f')} %")
+    out.append("steal (the CPU time the hypervisor took, share of both CPUs) during each row: "
+               + ", ".join(steal))
     for key, label in (("floor_lockstep_a", "lockstep A"), ("floor_lockstep_c6", "lockstep C6"),
                        ("floor_realtime_a", "realtime A")):
         f = res.get(key)
