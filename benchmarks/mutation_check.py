@@ -49,11 +49,13 @@ CTRL = "reconfig_insmc/core/controllers.py"
 PLANT = "reconfig_insmc/core/plant.py"
 HD = "reconfig_insmc/core/harmonic_drive.py"
 FRIC = "reconfig_insmc/core/friction.py"
+TRAJ = "reconfig_insmc/core/trajectory.py"
 
 # test files per group, fastest and most specific first (pytest -x stops at the first failure)
 TESTS = {
     "controller": ["test/test_control_laws.py", "test/test_controllers.py"],
     "plant": ["test/test_plant_terms.py", "test/test_dynamics.py"],
+    "reference": ["test/test_trajectory.py", "test/test_dynamics.py"],
     "shared": [
         "test/test_control_laws.py",
         "test/test_plant_terms.py",
@@ -561,6 +563,20 @@ MUTANTS = [
         "f = p.b_f * dtheta +",
         "f = -p.b_f * dtheta +",
     ),
+    # the task's references between the IK's knots (trajectory.KnotReference)
+    _m("reference: flip a term of the Hermite basis", TRAJ, "reference",
+       "10.0 * s3 - 15.0 * s4 + 6.0 * s5,", "10.0 * s3 + 15.0 * s4 + 6.0 * s5,"),
+    _m("reference: flip a term of the basis's rate", TRAJ, "reference",
+       "1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s4,", "1.0 - 18.0 * s2 - 32.0 * s3 - 15.0 * s4,"),
+    _m("reference: flip a term of the basis's acceleration", TRAJ, "reference",
+       "1.0 - 9.0 * s + 18.0 * s2 - 10.0 * s3,", "1.0 - 9.0 * s + 18.0 * s2 + 10.0 * s3,"),
+    _m("reference: the knots' rates unscaled", TRAJ, "reference", "y0, T * d0,", "y0, d0,"),
+    _m("reference: the accelerations scaled by T, not T^2", TRAJ, "reference",
+       "b2 / (self.T * self.T)", "b2 / self.T"),
+    _m("reference: no check of the interval", TRAJ, "reference",
+       "if not max(map(abs, F.tolist())) < self.check_tol:", "if False:"),
+    _m("reference: the knot sample interpolated, not copied", TRAJ, "reference",
+       "Y[0], D[0], A[0] = y0, d0, a0", "pass"),
 ]
 
 # --------------------------------------------------------------------------- the machinery

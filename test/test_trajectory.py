@@ -164,6 +164,26 @@ def test_an_interval_the_interpolation_cannot_meet_is_solved_at_every_step():
     assert np.abs(Y - q0).max() > 1e-10 and loose.exact_intervals == 0
 
 
+def test_the_knots_are_the_ik_solutions_to_the_bit():
+    """
+    Each block's first sample is its knot: the generator's own solution, not the interpolant.
+
+    A fresh generator solving only the knot times, in order, gives the same numbers bit for bit
+    (the interpolant at s = 0 would differ in the last bits of the rates and accelerations).
+    """
+    from reconfig_insmc.core.trajectory import KnotReference
+
+    cfg = load_arm_config("a")
+    h = cfg.simulation.control_period
+    knots = KnotReference(ReferenceGenerator(cfg), h, 10)
+    alone = ReferenceGenerator(cfg)
+    for k0 in range(0, 600, 10):
+        Y, D, A = knots.block(k0)
+        y, d, a = alone(k0 * h)
+        assert Y[0].tolist() == y.tolist() and D[0].tolist() == d.tolist()
+        assert A[0].tolist() == a.tolist()
+
+
 def test_knot_blocks_are_asked_for_in_order():
     from reconfig_insmc.core.trajectory import KnotReference
 
