@@ -190,7 +190,7 @@ def test_knot_blocks_are_asked_for_in_order():
     cfg = load_arm_config("a")
     knots = KnotReference(ReferenceGenerator(cfg), cfg.simulation.control_period, 10)
     knots.block(0)
-    with pytest.raises(ValueError, match="reference block 30 asked for after 10"):
+    with pytest.raises(ValueError, match="block 30 asked for out of order: the next is 10"):
         knots.block(30)
     with pytest.raises(ValueError, match="knot_steps must be >= 1"):
         KnotReference(ReferenceGenerator(cfg), cfg.simulation.control_period, 0)

@@ -254,7 +254,9 @@ class KnotReference:
         gen, h, m = self.gen, self.h, self.m
         if self._knot is None or self._knot[0] != k0:
             if k0 != 0 and self._knot is not None:
-                raise ValueError(f"reference block {k0} asked for after {self._knot[0]}")
+                raise ValueError(
+                    f"reference block {k0} asked for out of order: the next is {self._knot[0]}"
+                )
             self._knot = (k0, *gen(k0 * h))
         if m == 1:
             _, y0, d0, a0 = self._knot
