@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from pathlib import Path
 
 import yaml
@@ -103,28 +102,3 @@ def fmt(v, spec: str = ".3g", none: str = "n/a") -> str:
         return format(v, spec)
     except (TypeError, ValueError):
         return str(v)
-
-
-class StealMeter:
-    """
-    The machine's steal time over a ``with`` block, as a share of its CPUs' time (%).
-
-    ``pct`` is None where /proc/stat has no steal (not Linux). On a virtual machine, steal is
-    the time the hypervisor gave the CPUs to someone else: a row measured while it was high
-    says more about the host than about the code.
-    """
-
-    def __enter__(self):
-        from reconfig_insmc.ros.sim_stepping import cpu_steal_s
-
-        self._read = cpu_steal_s
-        self._s0, self._t0 = cpu_steal_s(), time.monotonic()
-        self.pct = None
-        return self
-
-    def __exit__(self, *exc):
-        s1 = self._read()
-        wall = time.monotonic() - self._t0
-        if self._s0 is not None and s1 is not None and wall > 0:
-            self.pct = 100.0 * (s1 - self._s0) / (wall * (os.cpu_count() or 1))
-        return False

@@ -40,7 +40,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import StealMeter, fmt, ros_env_defaults  # noqa: E402
+from _common import fmt, ros_env_defaults  # noqa: E402
+from reconfig_insmc.ros.sim_stepping import StealMeter  # noqa: E402
 
 #: the targets of the table (issue 10): key -> (label, comparison, target, unit)
 TARGETS = {

@@ -71,7 +71,7 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
     assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ)
     assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ + 2.0)
     rt = Realtime(_Sim("reanchor"))
-    rt.steal_s, rt.steal_wall_s = 0.5, 10.0
+    rt.steal.steal_s, rt.steal.wall_s = 0.5, 10.0
     assert rt.stats()["cpu_steal_pct"] == pytest.approx(100 * 0.5 / (10.0 * sim_stepping._NCPU))
 
     def no_proc(path, *a, **k):

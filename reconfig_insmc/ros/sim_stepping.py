@@ -172,8 +172,7 @@ class Realtime(Stepper):
         self.overruns = 0
         self.policy = sim.p["realtime_overrun_policy"]
         self._burst: list | None = None  # [t of the first overrun, count, t of the last, late]
-        self.steal_s = 0.0  # the machine's steal time while stepping (cpu_steal_s)
-        self.steal_wall_s = 0.0
+        self.steal = StealMeter()  # the machine's steal time while stepping
 
     def _overrun(self, t: float, late: float) -> None:
         b = self._burst
@@ -209,16 +208,12 @@ class Realtime(Stepper):
         start = time.perf_counter() + 0.05 - k * self.sim.core.h
         gc_was_enabled = gc.isenabled()
         gc.disable()  # the collector runs in the time to spare before a tick (_collect)
-        steal0, wall0 = cpu_steal_s(), time.monotonic()
         try:
-            out = self._run(k, steps, start)
+            with self.steal:
+                out = self._run(k, steps, start)
         finally:
             if gc_was_enabled:
                 gc.enable()
-        steal1 = cpu_steal_s()
-        if steal0 is not None and steal1 is not None:
-            self.steal_s += steal1 - steal0
-            self.steal_wall_s += time.monotonic() - wall0
         return (*out, self.stats())
 
     def _run(self, k: int, steps: int, start: float):
@@ -348,8 +343,8 @@ class Realtime(Stepper):
         for name, lat in self.latency_by_name.items():
             out.update(latency_stats(f"{name}.", lat, self.missed.get(name, 0)))
         out["overruns"] = self.overruns
-        if self.steal_wall_s > 0:  # the CPU time the hypervisor took from this machine
-            out["cpu_steal_pct"] = 100.0 * self.steal_s / (self.steal_wall_s * _NCPU)
+        if self.steal.pct is not None:  # the CPU time the hypervisor took from this machine
+            out["cpu_steal_pct"] = self.steal.pct
         return out
 
 
@@ -385,6 +380,37 @@ def cpu_steal_s() -> float | None:
     if len(fields) < 9 or fields[0] != b"cpu":
         return None
     return int(fields[8]) / _USER_HZ
+
+
+class StealMeter:
+    """
+    The machine's steal time over one or more ``with`` blocks, as a share of its CPUs' time.
+
+    ``steal_s`` and ``wall_s`` add up over the blocks; ``pct`` (%) is None until a block was
+    measured, and on a machine without /proc/stat steal (:func:`cpu_steal_s`).
+    """
+
+    def __init__(self):
+        self.steal_s = 0.0
+        self.wall_s = 0.0
+
+    def __enter__(self):
+        self._s0, self._t0 = cpu_steal_s(), time.monotonic()
+        return self
+
+    def __exit__(self, *exc):
+        s1 = cpu_steal_s()
+        if self._s0 is not None and s1 is not None:
+            self.steal_s += s1 - self._s0
+            self.wall_s += time.monotonic() - self._t0
+        return False
+
+    @property
+    def pct(self) -> float | None:
+        """Return the steal time as a share of the CPUs' time in the blocks (%), or None."""
+        if not self.wall_s > 0:
+            return None
+        return 100.0 * self.steal_s / (self.wall_s * _NCPU)
 
 
 def latency_stats(prefix: str, latencies: list[float], missed: int) -> dict:
