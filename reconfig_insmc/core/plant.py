@@ -497,18 +497,11 @@ class Plant:
             a, lam, taus, p, phi, dphi = dyn(t, q, v, gen, first is None)
             if first is None:
                 first = (lam, taus, p, phi, dphi)
-            code, dth = stage(x, kk, 1, hh, a, xs, nq, tm, idx, par, drv, gen)
-            if code:
-                self._overload(code, dth)
-            a = dyn(t + hh, q, v, gen, False)[0]
-            code, dth = stage(x, kk, 2, hh, a, xs, nq, tm, idx, par, drv, gen)
-            if code:
-                self._overload(code, dth)
-            a = dyn(t + hh, q, v, gen, False)[0]
-            code, dth = stage(x, kk, 3, h, a, xs, nq, tm, idx, par, drv, gen)
-            if code:
-                self._overload(code, dth)
-            a = dyn(t + h, q, v, gen, False)[0]
+            for s, c in ((1, hh), (2, hh), (3, h)):  # stage s starts at t + c
+                code, dth = stage(x, kk, s, c, a, xs, nq, tm, idx, par, drv, gen)
+                if code:
+                    self._overload(code, dth)
+                a = dyn(t + c, q, v, gen, False)[0]
             out = np.empty(2 * nq)
             finish(x, kk, a, xs, nq, h6, out)
             x = out
