@@ -167,19 +167,17 @@ def torque_estimate_clamped(
 
 
 def _check_finite(meas: ModuleMeasurement, ref: JointReference, t: float) -> None:
-    fin = math.isfinite
-    if not (fin(meas.q) and fin(meas.dq) and fin(meas.theta_m) and fin(meas.dtheta_m)
-            and fin(ref.position) and fin(ref.velocity) and fin(ref.acceleration) and fin(t)):
-        vals = (
-            meas.q,
-            meas.dq,
-            meas.theta_m,
-            meas.dtheta_m,
-            ref.position,
-            ref.velocity,
-            ref.acceleration,
-            t,
-        )
+    vals = (
+        meas.q,
+        meas.dq,
+        meas.theta_m,
+        meas.dtheta_m,
+        ref.position,
+        ref.velocity,
+        ref.acceleration,
+        t,
+    )
+    if not all(map(math.isfinite, vals)):
         names = (
             "q",
             "dq",
