@@ -31,6 +31,19 @@ from reconfig_insmc.runner import Supervisor, ros_environment, run  # noqa: E402
 pytestmark = pytest.mark.ros
 
 
+def _write_plan(out, config, mode, duration, simulator_args=(), **plan_kwargs):
+    """Write the arm_host plan of ``config`` (params files, then ``out/plan.json``); its path."""
+    specs = arm_plan(config, "insmc", mode, duration, output=out, **plan_kwargs)
+    for s in specs:
+        write_params_file(s)
+    plan = host_plan(specs)
+    sim = next(n for n in plan["nodes"] if n["role"] == "simulator")
+    sim["ros_args"] += list(simulator_args)
+    path = out / "plan.json"
+    path.write_text(json.dumps(plan))
+    return path
+
+
 @pytest.mark.parametrize("config,kind", [("a", "insmc"), ("b", "smc")])
 def test_one_process_lockstep_run_equals_inprocess_run(tmp_path, config, kind):
     did = system.free_domain()
@@ -93,17 +106,12 @@ def test_one_process_realtime_takes_only_the_commands_made_by_the_deadline(tmp_p
     from reconfig_insmc.bag.reader import read_messages
 
     steps = 300
-    specs = arm_plan("a", "insmc", "realtime", steps * 1e-3, record=True, output=tmp_path)
-    for s in specs:
-        write_params_file(s)
-    plan = host_plan(specs)
-    sim = next(n for n in plan["nodes"] if n["role"] == "simulator")
-    sim["ros_args"] += ["-p", "realtime_deadline_fraction:=0.0"]
-    (tmp_path / "plan.json").write_text(json.dumps(plan))
+    plan = _write_plan(tmp_path, "a", "realtime", steps * 1e-3,
+                       ["-p", "realtime_deadline_fraction:=0.0"], record=True)
     did = system.free_domain()
     try:
         p = subprocess.run(
-            [sys.executable, "-m", "reconfig_insmc.ros.arm_host", str(tmp_path / "plan.json")],
+            [sys.executable, "-m", "reconfig_insmc.ros.arm_host", str(plan)],
             env=ros_environment(did), capture_output=True, text=True, timeout=120,
             stdin=subprocess.DEVNULL,
         )
@@ -131,10 +139,7 @@ def host_graph(tmp_path_factory):
     """Start arm_host for a long run of A and probe the ROS graph while it steps."""
     out = tmp_path_factory.mktemp("host_graph")
     cfg = load_arm_config("a").with_duration(60.0)
-    specs = arm_plan(cfg, "insmc", "lockstep", 60.0, record=True, output=out, progress=True)
-    for s in specs:
-        write_params_file(s)
-    (out / "plan.json").write_text(json.dumps(host_plan(specs)))
+    _write_plan(out, cfg, "lockstep", 60.0, record=True, progress=True)
     lease = system.lease_domain()
     did = lease.domain_id
     env = ros_environment(did)
@@ -222,14 +227,8 @@ def test_bad_plan_is_one_error_line(tmp_path, plan, needle):
 
 
 def test_bad_node_parameter_names_the_node(tmp_path):
-    specs = arm_plan("a", "insmc", "lockstep", 0.1, record=False, output=tmp_path)
-    for s in specs:
-        write_params_file(s)
-    plan = host_plan(specs)
-    sim = next(n for n in plan["nodes"] if n["role"] == "simulator")
-    sim["ros_args"] += ["-p", "mode:=sideways"]
-    (tmp_path / "plan.json").write_text(json.dumps(plan))
-    p = _host([str(tmp_path / "plan.json")], tmp_path)
+    plan = _write_plan(tmp_path, "a", "lockstep", 0.1, ["-p", "mode:=sideways"], record=False)
+    p = _host([str(plan)], tmp_path)
     assert p.returncode == 2, p.stderr
     errors = [ln for ln in p.stderr.splitlines() if "error" in ln.lower()]
     assert any(
@@ -255,13 +254,10 @@ def test_interrupted_host_keeps_a_readable_recording(tmp_path):
 
     from reconfig_insmc.bag.mcap_io import message_counts
 
-    specs = arm_plan("a", "insmc", "lockstep", 60.0, record=True, output=tmp_path, progress=True)
-    for s in specs:
-        write_params_file(s)
-    (tmp_path / "plan.json").write_text(json.dumps(host_plan(specs)))
+    plan = _write_plan(tmp_path, "a", "lockstep", 60.0, record=True, progress=True)
     env = ros_environment(system.free_domain())
     p = subprocess.Popen(
-        [sys.executable, "-m", "reconfig_insmc.ros.arm_host", str(tmp_path / "plan.json")],
+        [sys.executable, "-m", "reconfig_insmc.ros.arm_host", str(plan)],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         stdin=subprocess.DEVNULL,
     )
