@@ -334,7 +334,9 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
             "--controller",
             "insmc",
             "--duration",
-            "5",  # time for the restarted node to start and match (a few s of wall)
+            # wall time for the restarted node to start and be discovered: up to about 3 s here,
+            # in which the simulator runs on without joint2 (a 5 s run sometimes ended first)
+            "10",
             "--step-timeout",
             "0.5",
             "--domain-id",
@@ -398,12 +400,12 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
     lost = next(e["t"] for e in metrics["events"] if e["kind"] == "module_lost")
     back = next(e["t"] for e in metrics["events"] if e["kind"] == "module_rejoined")
     assert lost < back
-    # the whole run is recorded: one state per step for every module, all 5000 steps
+    # the whole run is recorded: one state per step for every module, all 10000 steps
     states = [
         interfaces.stamp_to_ns(m.header.stamp)
         for _, _, _, m in read_messages(bag, topics=["/joint2/state"])
     ]
-    assert states == [k * 1_000_000 for k in range(5000)]
+    assert states == [k * 1_000_000 for k in range(10000)]
     # while lost, the plant applied the held command; after the rejoin, the new node's commands
     js = [
         (interfaces.stamp_to_ns(m.header.stamp), m.effort[3])

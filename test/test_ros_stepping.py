@@ -1,5 +1,5 @@
 """
-The realtime stepper's overrun bookkeeping, without ROS traffic.
+The steppers' bookkeeping, without ROS traffic: realtime overruns, steal, restarted modules.
 
 A burst of consecutive overruns is one ``realtime_overrun`` event whose count is the number of
 steps that overran, from the first to the last, so the events' counts add up to the run's
@@ -82,3 +82,76 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
     monkeypatch.setattr(builtins, "open", no_proc)
     assert sim_stepping.cpu_steal_s() is None
     assert "cpu_steal_pct" not in Realtime(_Sim("reanchor")).stats()
+
+
+class _Log:
+    def __init__(self):
+        self.lines = []
+
+    def warning(self, text):
+        self.lines.append(text)
+
+
+class _RestartSim:
+    """A simulator whose spinning delivers, one per spin, the restarted node's announcements."""
+
+    def __init__(self, announcements):
+        from reconfig_insmc.ros.sim_assembly import ModuleSet
+
+        self.p = {"expected_recorders": 1, "startup_timeout_s": 5.0}
+        self.log = _Log()
+        self.modules = ModuleSet(self.log)
+        self.modules.announced["joint2"] = {"state": "module announcement", "instance": "new"}
+        self.modules.lost["joint2"] = "old"  # lost; a new instance has announced itself
+        self.pending = list(announcements)
+        self.spins = 0
+
+    def get_logger(self):
+        return self.log
+
+    def spin_until(self, done, deadline, clock=None):
+        while not done():
+            if not self.pending:
+                return False
+            self.spins += 1
+            self.modules.announced["joint2"].update(self.pending.pop(0))
+        return True
+
+
+def _counts(cmd, state, ref):
+    keys = ("command_subscribers", "state_publishers", "reference_publishers")
+    return dict(zip(keys, map(str, (cmd, state, ref))))
+
+
+def test_lockstep_waits_once_for_a_restarted_node_to_report_every_endpoint_matched():
+    """
+    Wait for a restarted node until it reports all of its endpoints matched, once per instance.
+
+    Its command writer must have the simulator and the recorder, and its state and reference
+    readers the simulator's writers.
+    """
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    steps = [_counts(1, 0, 0), _counts(2, 0, 0), _counts(2, 1, 0), _counts(2, 1, 1)]
+    sim = _RestartSim(steps + [_counts(9, 9, 9)])
+    ls = Lockstep(sim)
+    ls.await_restarted()
+    assert sim.spins == len(steps)  # not one announcement less, and no more
+    assert sim.log.lines == []
+    sim.modules.announced["joint2"].update(_counts(0, 0, 0))
+    ls.await_restarted()  # the same instance: not waited for again
+    assert sim.spins == len(steps)
+
+
+def test_a_restarted_node_that_never_matches_is_reported_and_the_run_goes_on():
+    """The wait ends at startup_timeout_s with a warning naming the module."""
+    import time
+
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    sim = _RestartSim([_counts(2, 1, 0)])
+    sim.p["startup_timeout_s"] = 0.3
+    t0 = time.monotonic()
+    Lockstep(sim).await_restarted()
+    assert time.monotonic() - t0 >= 0.3
+    assert len(sim.log.lines) == 1 and "joint2" in sim.log.lines[0], sim.log.lines

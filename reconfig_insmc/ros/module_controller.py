@@ -152,17 +152,17 @@ class ModuleController(Node):
         self._command = cdr.joint_state_layout([self.module + "_motor"], 0, 0, 1)
         self.pub_command = self.create_publisher(JointState, interfaces.COMMAND, rc.STEP_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, interfaces.DIAGNOSTICS, rc.STEP_QOS)
-        self.create_subscription(
+        self.sub_state = self.create_subscription(
             JointState, interfaces.STATE, self.on_state, rc.STEP_QOS, raw=True
         )
-        self.create_subscription(
+        self.sub_reference = self.create_subscription(
             JointTrajectory, interfaces.REFERENCE, self.on_reference, rc.STEP_QOS, raw=True
         )
         self.pub_announce = self.create_publisher(
             DiagnosticStatus, interfaces.MODULES, rc.LATCHED_QOS
         )
         self._events_sent = 0
-        self._command_subscribers = 0
+        self._matched = (0, 0, 0)  # command readers, state writers, reference writers matched
         rc.realtime_scheduling(self, params["realtime_priority"])
         self._announce_on = bool(params["announce"])
         if self._announce_on:
@@ -201,7 +201,9 @@ class ModuleController(Node):
                 value=json.dumps({"xyz_m": list(self.mount[0]), "rpy_rad": list(self.mount[1])}),
             ),
             KeyValue(key="instance", value=self.instance),
-            KeyValue(key="command_subscribers", value=str(self._command_subscribers)),
+            KeyValue(key="command_subscribers", value=str(self._matched[0])),
+            KeyValue(key="state_publishers", value=str(self._matched[1])),
+            KeyValue(key="reference_publishers", value=str(self._matched[2])),
         ]
         s.values += [
             KeyValue(key=interfaces.PARAM_PREFIX + k, value=json.dumps(v))
@@ -211,15 +213,19 @@ class ModuleController(Node):
 
     def check_matched(self) -> None:
         """
-        Announce again when the readers matched by ``command`` change.
+        Announce again when the peers matched by ``command``, ``state`` or ``reference`` change.
 
-        A reader can match this
-        writer before the writer matches the reader, and what is published in between is lost to
-        that reader, so the simulator waits until every module's writer reports its readers.
+        A reader can match a writer before the writer matches the reader, and what is published
+        in between is lost to that reader (or comes only with the writer's next heartbeat), so
+        the simulator waits until every module reports its own side of the matching.
         """
-        n = self.pub_command.get_subscription_count()
-        if n != self._command_subscribers:
-            self._command_subscribers = n
+        n = (
+            self.pub_command.get_subscription_count(),
+            self.sub_state.get_publisher_count(),
+            self.sub_reference.get_publisher_count(),
+        )
+        if n != self._matched:
+            self._matched = n
             if self._announce_on:
                 self.announce()
 

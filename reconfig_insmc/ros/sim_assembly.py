@@ -143,8 +143,12 @@ class ModuleSet:
 
     def command_subscribers(self, name: str) -> int | None:
         """Return how many readers module ``name``'s command writer reported (None: unknown)."""
+        return self.matched_count(name, "command_subscribers")
+
+    def matched_count(self, name: str, key: str) -> int | None:
+        """Return the count ``key`` module ``name`` announced last (None: it announced none)."""
         a = self.announced.get(name, {})
-        return int(a["command_subscribers"]) if "command_subscribers" in a else None
+        return int(a[key]) if key in a else None
 
     def forget_absent_lost(self) -> None:
         """Forget the lost modules that are no longer on the arm."""

@@ -50,9 +50,7 @@ class Stepper:
         name = sim.names[i]
         s = sim.cmd_stamp[i]
         restarted = sim.modules.restarted(name)
-        if restarted and (sim.modules.command_subscribers(name) or 0) < 1 + int(
-            sim.p["expected_recorders"]
-        ):
+        if restarted and not self.command_matched(name):
             return False  # its command writer has not matched us and the recorder yet
         if s == k_ns or (restarted and s > sim.lost_stamp[name]):
             del sim.modules.lost[name]
@@ -68,6 +66,25 @@ class Stepper:
             return s == k_ns
         return False
 
+    def command_matched(self, name: str) -> bool:
+        """Tell whether module ``name``'s command writer says it matched us and the recorders."""
+        sim = self.sim
+        return (sim.modules.command_subscribers(name) or 0) >= 1 + int(
+            sim.p["expected_recorders"]
+        )
+
+    def restart_matched(self, name: str) -> bool:
+        """
+        Tell whether the restarted node of ``name`` says all its endpoints matched ours.
+
+        Its command writer matched us and the recorders, its ``state`` and ``reference`` readers
+        matched our writers (counts a node does not announce are not waited for).
+        """
+        mods = self.sim.modules
+        keys = ("state_publishers", "reference_publishers")
+        writers = [mods.matched_count(name, key) for key in keys]
+        return self.command_matched(name) and all(c is None or c >= 1 for c in writers)
+
 
 class Lockstep(Stepper):
     """Step k waits for every module's command stamped t_k."""
@@ -75,6 +92,39 @@ class Lockstep(Stepper):
     def __init__(self, sim):
         super().__init__(sim)
         self.last_u: dict[str, float] = {}  # the commands of the last step, across episodes
+        self._awaited: set[str] = set()  # the restarted node instances waited for once
+
+    def await_restarted(self) -> None:
+        """
+        Wait for the restarted node of a lost module to match, once per node instance.
+
+        A node restarted for a lost module announces itself before its discovery is complete.
+        Lockstep time runs at the modules' pace, so the arm waits for it (up to
+        ``startup_timeout_s``) instead of running on with the timeout policy's torque for the
+        wall time its matching takes. Then the node answers within the two reference chunks
+        that follow, and rejoins.
+        """
+        sim = self.sim
+        mods = sim.modules
+        fresh = [
+            nm for nm in mods.lost if mods.restarted(nm) and mods.instance(nm) not in self._awaited
+        ]
+        if not fresh:
+            return
+        self._awaited.update(mods.instance(nm) for nm in fresh)
+        timeout = float(sim.p["startup_timeout_s"])
+        end = time.monotonic() + timeout
+        matched = False
+        while not matched and time.monotonic() < end:  # in slices: a signal still stops the run
+            matched = sim.spin_until(
+                lambda: all(self.restart_matched(nm) for nm in fresh),
+                min(end, time.monotonic() + 0.25),
+            )
+        if not matched:
+            sim.get_logger().warning(
+                f"restarted module(s) {', '.join(fresh)} not matched within {timeout:g} s "
+                "(startup_timeout_s): the arm runs on without them"
+            )
 
     def run(self, k: int, steps: int):
         """
@@ -101,6 +151,8 @@ class Lockstep(Stepper):
         while k < steps:
             k_ns = k * period_ns
             t = k * core.h
+            if lost:
+                self.await_restarted()
             present = sim.modules.present()
             awaited = [i for i in range(n) if names[i] not in lost and names[i] in present]
             if len(awaited) == n:
