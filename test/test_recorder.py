@@ -78,6 +78,27 @@ def test_recorder_exits_0_and_counts_match(recording):
     assert "/joint1/command: 400" in err
 
 
+def test_the_live_recording_is_written_in_small_chunks(recording):
+    """
+    Finish a chunk at chunk_size_bytes (64 KiB by default), not at rosbag2's 768 KiB.
+
+    A chunk's finish (compression, CRC, index) runs on the recorder's thread: at 768 KiB it
+    takes 5-20 ms, longer than a control period (docs/benchmarks.md, "MCAP chunks").
+    """
+    from mcap.reader import make_reader
+
+    from reconfig_insmc.ros.mcap_recorder import RECORDER_CHUNK_SIZE
+
+    bag, _, _ = recording
+    with open(bag / "bag_0.mcap", "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    total = sum(c.uncompressed_size for c in chunks)
+    assert total > 4 * RECORDER_CHUNK_SIZE, total  # enough data for several chunks
+    # a chunk is finished by the first message that takes it past the size (< 1 KiB here)
+    assert all(c.uncompressed_size < RECORDER_CHUNK_SIZE + 1024 for c in chunks[:-1])
+    assert len(chunks) >= total // (RECORDER_CHUNK_SIZE + 1024)
+
+
 def test_bag_opens_with_rosbags_and_mcap(recording):
     bag, sent, _ = recording
     from rosbags.rosbag2 import Reader
@@ -303,6 +324,10 @@ def test_timeout_when_announced_counts_are_not_reached(tmp_path):
         (
             ["-p", "output:=OUT", "-p", "finish_timeout_s:=-1.0"],
             "'finish_timeout_s' must be a positive",
+        ),
+        (
+            ["-p", "output:=OUT", "-p", "chunk_size_bytes:=100"],
+            "'chunk_size_bytes' must be an integer >= 1024",
         ),
     ],
 )

@@ -60,6 +60,9 @@ FINAL_STATES = ("finished", "failed")
 MATCHED_PREFIX = "matched:"
 MATCHED_TOPIC = "~/matched"  #: /mcap_recorder/matched with the default node name
 
+#: chunk size of the live recording (bytes): docs/benchmarks.md, "MCAP chunks"
+RECORDER_CHUNK_SIZE = 64 * 1024
+
 #: every parameter of the node
 PARAMETERS: Dict[str, ros_common.Param] = {
     "output": ros_common.Param("", "bag directory (or .mcap file) to create; required"),
@@ -71,6 +74,11 @@ PARAMETERS: Dict[str, ros_common.Param] = {
         "{}",
         "JSON object describing the run, stored as MCAP metadata record and "
         "bag custom_data 'reconfig_insmc.run'",
+    ),
+    "chunk_size_bytes": ros_common.Param(
+        RECORDER_CHUNK_SIZE,
+        "uncompressed size at which an MCAP chunk is finished (compressed, indexed, written); "
+        "64 KiB keeps each finish under a control period (768 KiB, rosbag2's, takes 5-20 ms)",
     ),
     "finish_timeout_s": ros_common.Param(
         30.0,
@@ -189,7 +197,7 @@ class McapRecorder(Node):
 
     def __init__(self, **kwargs: Any):
         super().__init__(NODE_NAME, **kwargs)
-        self.output, self.modules, self.run_meta_text, self.finish_timeout_s = (
+        self.output, self.modules, self.run_meta_text, self.finish_timeout_s, self.chunk_size = (
             self._read_parameters()
         )
         self.topics = interfaces.recorded_topics(self.modules)
@@ -203,7 +211,9 @@ class McapRecorder(Node):
         self._errors = 0
         try:
             self.writer = Rosbag2McapWriter(
-                self.output, custom_data={RUN_META_RECORD: self.run_meta_text}
+                self.output,
+                custom_data={RUN_META_RECORD: self.run_meta_text},
+                chunk_size=self.chunk_size,
             )
         except McapIOError as exc:
             raise ParameterError(f"output: {exc}") from None
@@ -341,7 +351,12 @@ class McapRecorder(Node):
             raise ParameterError(
                 f"parameter 'finish_timeout_s' must be a positive number, got {timeout!r}"
             )
-        return str(output), modules, text, float(timeout)
+        chunk = values["chunk_size_bytes"]
+        if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1024:
+            raise ParameterError(
+                f"parameter 'chunk_size_bytes' must be an integer >= 1024, got {chunk!r}"
+            )
+        return str(output), modules, text, float(timeout), chunk
 
     # ------------------------------------------------------------------ hot path
     def _make_callback(self, topic: str, channel: int, msg_type: str) -> Callable[[bytes], None]:
