@@ -92,6 +92,45 @@ def test_decode_joint_trajectory_reads_what_rclpy_serializes(seed):
     )
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_a_chunk_of_one_joint_points_reads_what_rclpy_serializes(seed, monkeypatch):
+    """
+    Read a reference chunk's layout at once, and fall back to point by point when it differs.
+
+    Point counts 1-101 and names of every length mod 8 (the points' offsets); one point with
+    another count, anywhere, must give that point as it is.
+    """
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    rng = random.Random(3000 + seed)
+    for odd in (None, "positions", "effort", "velocities"):
+        m = JointTrajectory()
+        m.header.stamp.sec = rng.randint(0, 100)
+        m.header.frame_id = "f" * rng.randint(0, 7)
+        m.joint_names = ["j" * rng.randint(1, 8)]
+        n = rng.choice([1, 2, 3, 100, 101, rng.randint(4, 99)])
+        expect = []
+        for j in range(n):
+            vals = [[rng.uniform(-1, 1)], [rng.uniform(-1, 1)], [rng.uniform(-1, 1)], []]
+            if odd is not None and j == n // 2:
+                key = ("positions", "velocities", "accelerations", "effort").index(odd)
+                vals[key] = vals[key] + [0.5]
+            tfs = j * 1_000_000 + rng.randint(0, 999_999)
+            m.points.append(
+                JointTrajectoryPoint(
+                    positions=vals[0], velocities=vals[1], accelerations=vals[2], effort=vals[3],
+                    time_from_start=Duration(sec=tfs // 10**9, nanosec=tfs % 10**9),
+                )
+            )
+            expect.append((*vals, tfs))
+        with monkeypatch.context() as mp:
+            if odd is None:  # the chunk's own layout is read at once, never point by point
+                mp.setattr(cdr, "_doubles", None)
+            got = cdr.decode_joint_trajectory(serialize_message(m))
+        assert got == (m.header.stamp.sec * 10**9, list(m.joint_names), expect), (odd, n)
+
+
 def test_joint_trajectory_layout_round_trips_through_the_decoder():
     layout = cdr.joint_trajectory_layout(["joint1"], 3)
     vals = [0.1, 0.2, 0.3, 5, 7, -1.0, -2.0, -3.0, 6, 8, 1e-9, 2e-9, 3e-9, 0, 999_999_999]

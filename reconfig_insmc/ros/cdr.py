@@ -215,6 +215,9 @@ def decode_joint_trajectory(data: bytes) -> tuple[int, list[str], list[tuple]]:
         pos += 4
         if 4 + pos + 24 * npoints > len(data):  # 4 counts and a duration at least, each point
             raise CdrError(f"{npoints} points announced in {len(data)} bytes")
+        points = _one_joint_points(data, pos, npoints, e)
+        if points is not None:
+            return stamp, names, points
         points = []
         for _ in range(npoints):
             seqs = []
@@ -229,6 +232,45 @@ def decode_joint_trajectory(data: bytes) -> tuple[int, list[str], list[tuple]]:
     except (struct.error, IndexError, UnicodeDecodeError) as exc:
         raise CdrError(f"not a serialized trajectory_msgs/JointTrajectory: {exc}") from None
     return stamp, names, points
+
+
+def _one_joint_points(data: bytes, pos: int, npoints: int, e: str) -> list[tuple] | None:
+    """
+    Read at once ``npoints`` points of one position, velocity and acceleration and no effort.
+
+    The layout a reference chunk has (docs/interfaces.md), read with one precompiled struct
+    instead of point by point (about 20x faster for 100 points). Return None when the bytes
+    are not of that layout (another count, too short): the caller reads them point by point.
+    """
+    key = (e, npoints, pos % 8)
+    fixed = _POINTS.get(key)
+    if fixed is None:
+        fmt, p = [e], pos
+        for _ in range(npoints):
+            for _ in range(3):  # float64[1]: its count, then the double at an 8-aligned offset
+                fmt.append("I" if p % 8 == 4 else "I4x")
+                p += 4 if p % 8 == 4 else 8
+                fmt.append("d")
+                p += 8
+            fmt.append("Ii")  # no effort, then time_from_start: sec, nanosec
+            fmt.append("I")
+            p += 12
+        fixed = (struct.Struct("".join(fmt)), p - pos)
+        if len(_POINTS) < 64:
+            _POINTS[key] = fixed
+    layout, size = fixed
+    if 4 + pos + size > len(data):
+        return None
+    v = layout.unpack_from(data, 4 + pos)
+    if v[0::9].count(1) + v[2::9].count(1) + v[4::9].count(1) + v[6::9].count(0) != 4 * npoints:
+        return None
+    return [
+        ([v[i + 1]], [v[i + 3]], [v[i + 5]], [], v[i + 7] * 1_000_000_000 + v[i + 8])
+        for i in range(0, 9 * npoints, 9)
+    ]
+
+
+_POINTS: dict = {}  # (byte order, points, offset mod 8) -> (struct, bytes)
 
 
 def _doubles(data: bytes, pos: int, e: str, u32: struct.Struct) -> tuple[list[float], int]:

@@ -143,7 +143,9 @@ class ModuleController(Node):
         self.type_name = params["type"]
         self.gamma = float(params["nominal.gear_ratio"])
         self._states: dict[int, ModuleMeasurement] = {}  # states waiting for their reference
-        self._refs: dict[int, tuple] = {}  # sample time (ns) -> (task time ns, JointReference)
+        #: sample time (ns) -> (task time ns, y_r, dy_r, d2y_r); a JointReference is made when
+        #: the sample is used, not for every sample of a chunk at its arrival
+        self._refs: dict[int, tuple] = {}
         self._episode_start = -1  # header.stamp of the current reference chunks (ns)
         self._last_k_ns = -1
         self._last_u = math.nan
@@ -274,26 +276,23 @@ class ModuleController(Node):
             return
         if start < self._episode_start:
             return  # sent ahead before the arm was re-assembled: superseded
-        samples = []
-        for positions, velocities, accelerations, _, tau in points:
-            if len(positions) != 1 or len(velocities) != 1 or len(accelerations) != 1:
-                self.warn(
-                    "refused a reference chunk: every point must carry one position, velocity "
-                    f"and acceleration (chunk of the episode starting at {start * 1e-9:.4f} s)",
-                    level=DiagnosticStatus.ERROR,
-                )
-                return
-            ref = JointReference(positions[0], velocities[0], accelerations[0])
-            samples.append((start + tau, tau, ref))
+        if any(len(p) != 1 or len(v) != 1 or len(a) != 1 for p, v, a, _, _ in points):
+            self.warn(
+                "refused a reference chunk: every point must carry one position, velocity "
+                f"and acceleration (chunk of the episode starting at {start * 1e-9:.4f} s)",
+                level=DiagnosticStatus.ERROR,
+            )
+            return
         if start > self._episode_start:
             self._refs = {t: v for t, v in self._refs.items() if t < start}
             self._episode_start = start
-        for t, tau, ref in samples:
-            self._refs[t] = (tau, ref)
+        self._refs.update({start + tau: (tau, p[0], v[0], a[0]) for p, v, a, _, tau in points})
         for k in sorted(t for t in self._states if t in self._refs):
             self.compute(k, self._states.pop(k), *self._refs.pop(k))
 
-    def compute(self, k_ns: int, meas: ModuleMeasurement, tau_ns: int, r: JointReference) -> None:
+    def compute(
+        self, k_ns: int, meas: ModuleMeasurement, tau_ns: int, y: float, dy: float, d2y: float
+    ) -> None:
         """Compute and publish the command of step k (eq. 29 for INSMC), stamped t_k."""
         if k_ns <= self._last_k_ns:
             self.warn(
@@ -304,7 +303,7 @@ class ModuleController(Node):
         if tau_ns <= self._last_tau_ns:
             self.new_episode(k_ns)
         try:
-            u = self.controller.step(meas, r, k_ns * 1e-9)
+            u = self.controller.step(meas, JointReference(y, dy, d2y), k_ns * 1e-9)
         except MeasurementError as exc:
             self.warn(f"refused step at {k_ns * 1e-9:.4f} s: {exc}", level=DiagnosticStatus.ERROR)
             return
