@@ -133,10 +133,12 @@ class ReferenceTrack:
                 f"{self.next - 1})"
             )
         rows, pending = self.rows, self._pending
+        ee = self.generator.end_effector
         while self.next <= k:
             if not pending:
                 pending += reversed(self._block_rows(self.next))
-            r = pending.pop()
+            y, d, a, yl, dl, al = pending.pop()  # the row's own work here, not the block's
+            r = (y, d, a, ee(y), tuple(map(JointReference, yl, dl, al)))
             if self.keep:
                 rows.append(r)
             else:
@@ -145,13 +147,14 @@ class ReferenceTrack:
         return rows[-1]
 
     def _block_rows(self, k0: int) -> list[tuple]:
-        """Return the rows of the knot interval that starts at step k0."""
+        """
+        Return the knot interval from step k0 on: (y_r, dy_r, d2y_r) a step, arrays and lists.
+
+        A row's end effector and JointReferences are made as the row is handed out, so that
+        the interval's first row does not pay for all of them.
+        """
         Y, D, A = self.knots.block(k0)
-        ee = self.generator.end_effector
-        return [
-            (y, d, a, ee(y), tuple(map(JointReference, yl, dl, al)))
-            for y, d, a, yl, dl, al in zip(Y, D, A, Y.tolist(), D.tolist(), A.tolist())
-        ]
+        return list(zip(Y, D, A, Y.tolist(), D.tolist(), A.tolist()))
 
     def forget_before(self, k: int) -> None:
         """
