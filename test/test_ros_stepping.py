@@ -155,3 +155,17 @@ def test_a_restarted_node_that_never_matches_is_reported_and_the_run_goes_on():
     Lockstep(sim).await_restarted()
     assert time.monotonic() - t0 >= 0.3
     assert len(sim.log.lines) == 1 and "joint2" in sim.log.lines[0], sim.log.lines
+
+
+def test_a_restarted_node_taken_off_the_arm_ends_the_wait():
+    """A restarted node that leaves before it matched is not waited for until the timeout."""
+    import time
+
+    from reconfig_insmc.core import interfaces
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    sim = _RestartSim([_counts(1, 0, 0), {"state": interfaces.LEAVING}])
+    t0 = time.monotonic()
+    Lockstep(sim).await_restarted()
+    assert time.monotonic() - t0 < sim.p["startup_timeout_s"] / 2
+    assert sim.spins == 2 and sim.log.lines == []

@@ -116,8 +116,8 @@ class Lockstep(Stepper):
         end = time.monotonic() + timeout
         matched = False
         while not matched and time.monotonic() < end:  # in slices: a signal still stops the run
-            matched = sim.spin_until(
-                lambda: all(self.restart_matched(nm) for nm in fresh),
+            matched = sim.spin_until(  # or taken off the arm meanwhile
+                lambda: all(self.restart_matched(nm) or nm not in mods.present() for nm in fresh),
                 min(end, time.monotonic() + 0.25),
             )
         if not matched:
