@@ -2,6 +2,10 @@
 The plant_simulator node with benchmark-only patches: what the run would cost without X.
 
     BENCH_WHATIF=free_plant,no_outputs python benchmarks/_whatif_simulator.py --ros-args ...
+    BENCH_WHATIF=free_plant,no_outputs python benchmarks/_whatif_simulator.py PLAN.json
+
+With a plan file (``launch_plan.host_plan``) it runs ``arm_host``, every node in one process,
+with the patched simulator.
 
 Patches (comma-separated in ``BENCH_WHATIF``; none = the unchanged node):
 
@@ -51,7 +55,7 @@ def _free_plant() -> None:
 
 
 def _no_outputs() -> None:
-    ps.PlantSimulator.publish_outputs = lambda self, k, k_ns, row: None
+    ps.PlantSimulator.publish_outputs = lambda self, k, k_ns, row, later=None: None
 
 
 def _no_clock() -> None:
@@ -93,6 +97,10 @@ def main() -> int:
         globals()[f"_{name}"]()
     if PATCHES:
         print(f"_whatif_simulator: patched {sorted(PATCHES)}", flush=True)
+    if len(sys.argv) > 1 and sys.argv[1].endswith(".json"):
+        from reconfig_insmc.ros import arm_host
+
+        return arm_host.main(sys.argv[1:])
     return ps.main()
 
 

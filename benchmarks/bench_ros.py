@@ -19,8 +19,9 @@ One after the other (never concurrently, so they do not disturb each other):
 * the in-process and Monte-Carlo rows from ``benchmarks/bench_inprocess.py``;
 * the recorder: the messages each ROS run's ``/run_status`` announces against those in its
   recording (0 lost in every row);
-* for each ROS row that misses its target, its floor: the same run with the plant, the output
-  topics and the recorder switched off (``benchmarks/_whatif_simulator.py``).
+* for each ROS row that misses its target, in either column, its floor: the same run with the
+  plant, the output topics and the recorder switched off (``benchmarks/_whatif_simulator.py``);
+  for a row of the one-process column also the same run without its recorder alone.
 
 Nothing here is a test: the numbers depend on the machine and on its load (printed).
 """
@@ -272,14 +273,16 @@ def table(res: dict) -> str:
         steal.append(f"{label} {fmt((ip.get(key) or {}).get('steal_pct'), '.1f')} %")
     out.append("steal (the CPU time the hypervisor took, share of both CPUs) during each row: "
                + ", ".join(steal))
-    for key, label in (("floor_lockstep_a", "lockstep A"), ("floor_lockstep_c6", "lockstep C6"),
-                       ("floor_realtime_a", "realtime A")):
-        f = res.get(key)
-        if f:
-            out.append(
-                f"floor, {label}, one process per node, without plant, outputs and recorder: "
-                f"{f['text']}"
-            )
+    for key, label in (("lockstep_a", "lockstep A"), ("lockstep_c6", "lockstep C6"),
+                       ("realtime_a", "realtime A")):
+        for prefix, layout, what in (
+            ("floor_", "one process per node", "without plant, outputs and recorder"),
+            ("floor_one_", "one process", "without plant, outputs and recorder"),
+            ("norec_one_", "one process", "without the recorder (plant and outputs on)"),
+        ):
+            f = res.get(prefix + key)
+            if f:
+                out.append(f"floor, {label}, {layout}, {what}: {f['text']}")
     for key in ("lockstep_a", "lockstep_c6", "realtime_a", "lockstep_a_per_node",
                 "lockstep_c6_per_node", "realtime_a_per_node"):
         r = res.get(key, {})
@@ -324,6 +327,30 @@ def floor(config: str, controller: str, duration: float, mode: str, out: Path) -
     m = re.search(r"finished (\d+) steps at (\d+) steps/s(.*)", log)
     if not m:
         return {"text": f"no result (simulator exit {res.get('simulator_exit')})"}
+    sps = float(m.group(2))
+    rest = m.group(3).strip()
+    return {"steps_per_s": sps, "text": f"{sps:.0f} steps/s" + (f" {rest}" if rest else "")}
+
+
+def floor_one(
+    config: str, controller: str, duration: float, mode: str, out: Path,
+    whatif: str = "free_plant,no_outputs,no_clock", recorder: bool = False,
+) -> dict:
+    """
+    Run the floor of a row of the one-process column: ``arm_host`` with the patches.
+
+    The default switches the plant, the outputs and the recorder off, as :func:`floor` does;
+    ``whatif=""`` with ``recorder=False`` is the run without its recorder alone.
+    """
+    import re
+
+    from profile_lockstep import run_host_whatif
+
+    res = run_host_whatif(config, controller, duration, mode, out, whatif, recorder)
+    log = Path(res["log"]).read_text() if res.get("log") else ""
+    m = re.search(r"finished (\d+) steps at (\d+) steps/s(.*)", log)
+    if not m:
+        return {"text": f"no result (arm_host exit {res.get('exit')})"}
     sps = float(m.group(2))
     rest = m.group(3).strip()
     return {"steps_per_s": sps, "text": f"{sps:.0f} steps/s" + (f" {rest}" if rest else "")}
@@ -402,18 +429,28 @@ def main(argv=None) -> int:
         if not args.no_inprocess:
             step("in-process and Monte-Carlo rows: benchmarks/bench_inprocess.py")
             res["inprocess"] = inprocess_rows(10.0, args.mc_samples)
-        values = measured(res, "_per_node")
         if not args.no_floors:
-            for key, cfg, mode, dur, rows in (
-                ("floor_realtime_a", "a", "realtime", args.realtime_duration,
-                 ("realtime_rate_khz", "realtime_latency_p99_us", "realtime_missed_pct",
-                  "realtime_overruns_pct")),
-                ("floor_lockstep_a", "a", "lockstep", d, ("lockstep_a_x",)),
-                ("floor_lockstep_c6", "c6", "lockstep", d, ("lockstep_c6_x",)),
-            ):
-                if any(verdict(k, values[k]) != "PASS" for k in rows):
-                    step(f"floor of {key[6:]}: no plant, no outputs, no recorder")
-                    res[key] = floor(cfg, args.controller, dur, mode, out / key)
+            rt_rows = ("realtime_rate_khz", "realtime_latency_p99_us", "realtime_missed_pct",
+                       "realtime_overruns_pct")
+            for prefix, suffix, run_floor in (("floor_", "_per_node", floor),
+                                              ("floor_one_", "", floor_one)):
+                values = measured(res, suffix)
+                for key, cfg, mode, dur, rows in (
+                    ("realtime_a", "a", "realtime", args.realtime_duration, rt_rows),
+                    ("lockstep_a", "a", "lockstep", d, ("lockstep_a_x",)),
+                    ("lockstep_c6", "c6", "lockstep", d, ("lockstep_c6_x",)),
+                ):
+                    if any(verdict(k, values[k]) != "PASS" for k in rows):
+                        step(f"floor of {key}{suffix}: no plant, no outputs, no recorder")
+                        res[prefix + key] = run_floor(
+                            cfg, args.controller, dur, mode, out / (prefix + key)
+                        )
+                        if run_floor is floor_one:  # and what the recorder alone costs
+                            step(f"{key}{suffix} without its recorder")
+                            res["norec_one_" + key] = floor_one(
+                                cfg, args.controller, dur, mode, out / ("norec_one_" + key),
+                                whatif="",
+                            )
         res["loadavg_end"] = os.getloadavg()
         res["bench_wall_s"] = time.monotonic() - t_start
         res["verdicts"] = {k: verdict(k, v) for k, v in measured(res).items()}

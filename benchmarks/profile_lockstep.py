@@ -278,6 +278,58 @@ def run_profiled(
     return res
 
 
+def run_host_whatif(
+    config: str,
+    controller: str,
+    duration: float,
+    mode: str,
+    out: Path,
+    whatif: str = "",
+    recorder: bool = True,
+    startup_timeout: float = 60.0,
+) -> dict:
+    """
+    Run every node in one ``arm_host`` process, the simulator with the what-if patches.
+
+    The same plan as ``reconfig-insmc run --processes one`` (``launch_plan.arm_plan``, without
+    the recorder if not ``recorder``), started as ``_whatif_simulator.py PLAN.json``. Returns
+    the exit code and the log of the process.
+    """
+    import json
+
+    from reconfig_insmc.core.config import load_arm_config
+    from reconfig_insmc.launch_plan import arm_plan, host_plan, write_params_file
+    from reconfig_insmc.runner import DomainLease, Supervisor, ros_environment
+
+    cfg = load_arm_config(config).with_duration(duration)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("run.mcap", "metadata.yaml"):
+        (out / stale).unlink(missing_ok=True)
+    specs = arm_plan(
+        cfg, controller, mode, duration, record=recorder, output=out,
+        startup_timeout_s=startup_timeout, progress=True,
+    )
+    for spec in specs:
+        write_params_file(spec)
+    plan = out / "host_plan.json"
+    plan.write_text(json.dumps(host_plan(specs), indent=1) + "\n")
+    res = {"config": cfg.name, "mode": mode, "whatif": whatif, "recorder": recorder,
+           "out": str(out)}
+    with DomainLease() as lease:
+        sup = Supervisor(ros_environment(lease.domain_id), out / "logs")
+        try:
+            proc = sup.start(
+                "arm_host", "simulator", "arm_host", [],
+                target=[str(WHATIF_SCRIPT), str(plan)],
+                extra_env={"BENCH_WHATIF": whatif},
+            )
+            res["exit"] = proc.popen.wait(timeout=startup_timeout + 100 * duration + 60)
+            res["log"] = str(proc.log)
+        finally:
+            sup.stop_all()
+    return res
+
+
 INTERESTING = (
     "observe",
     "apply",

@@ -278,3 +278,38 @@ def test_interrupted_host_keeps_a_readable_recording(tmp_path):
     assert counts["/joint1/state"] > 0 and counts["/joint1/command"] > 0, counts
     # what was sent before the stop was written: the commands trail the states by one at most
     assert counts["/joint1/state"] - counts["/joint1/command"] in (0, 1), counts
+
+
+class _Executor:
+    """An executor with ``due`` callbacks of ``cost_s`` each: spin_once runs one, if any."""
+
+    def __init__(self, node, due, cost_s=0.0):
+        self.node, self.due, self.cost_s, self.spins = node, due, cost_s, 0
+
+    def spin_once(self, timeout_sec=None):
+        self.spins += 1
+        if self.due:
+            self.due -= 1
+            self.node.callbacks += 1
+            end = time.perf_counter() + self.cost_s
+            while time.perf_counter() < end:
+                pass
+
+
+def test_the_recorders_executor_runs_what_is_due_and_stops_at_the_deadline():
+    """``idle(None)`` runs every due callback; ``idle(deadline)`` stops once it has passed."""
+    import types
+
+    from reconfig_insmc.ros.arm_host import spare_time_spinner
+
+    node = types.SimpleNamespace(callbacks=0)
+    ex = _Executor(node, due=5)
+    idle = spare_time_spinner(ex, node)
+    assert idle(None) is True and node.callbacks == 5 and ex.spins == 6  # the 6th found none
+    assert idle(None) is False and ex.spins == 7
+    ex.due, ex.cost_s = 100, 2e-3
+    t0 = time.perf_counter()
+    assert idle(t0 + 0.01) is True
+    assert time.perf_counter() - t0 < 0.01 + 2 * ex.cost_s
+    assert 0 < node.callbacks - 5 <= 6 and ex.due > 0  # what is left waits for the next turn
+    assert idle(time.perf_counter() - 1.0) is False and ex.spins == 7 + node.callbacks - 5

@@ -385,6 +385,7 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
     bag = cli.out / "run.mcap"
     with open(bag, "rb") as f:
         assert make_reader(f).get_summary() is not None  # closed, not salvaged
+    assert (cli.out / "metrics.json").exists(), err[-4000:]  # the run's own analysis
     metrics = json.loads((cli.out / "metrics.json").read_text())
     kinds = [(e["kind"], e["module"]) for e in metrics["events"]]
     assert ("lockstep_timeout", "joint2") in kinds and ("module_lost", "joint2") in kinds, kinds

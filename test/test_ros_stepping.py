@@ -169,3 +169,89 @@ def test_a_restarted_node_taken_off_the_arm_ends_the_wait():
     Lockstep(sim).await_restarted()
     assert time.monotonic() - t0 < sim.p["startup_timeout_s"] / 2
     assert sim.spins == 2 and sim.log.lines == []
+
+
+class _StepSim:
+    """A simulator for ``Realtime._run`` in one process: commands arrive as the states go out."""
+
+    def __init__(self, apply_s: float):
+        import types
+
+        self.apply_s = apply_s
+        self.p = {
+            "realtime_overrun_policy": "reanchor",
+            "realtime_deadline_fraction": 0.5,
+            "step_timeout_s": 10.0,
+        }
+        self.episodes = types.SimpleNamespace(k0=0, events=[], flush=lambda: None)
+        self.core = types.SimpleNamespace(
+            h=1e-3, period_ns=10**6, observe=lambda j: (j * 1e-3, [], []), apply=self._apply
+        )
+        self.names = ["joint1", "joint2"]
+        self.modules = types.SimpleNamespace(lost=set())
+        self.cmd_stamp, self.cmd_wall = [-1, -1], [0.0, 0.0]
+        self.cmd_u, self.cmd_prev_u, self.held_u = [0.0, 0.0], [0.0, 0.0], {}
+        self.shares_executor = True
+        self.ex = types.SimpleNamespace(spin_once=lambda timeout_sec=None: None)
+        self.idle_calls: list = []  # (step, deadline) of every idle() call
+        self.k = -1  # the last step published
+
+    def _apply(self, j, u, meas):
+        import time
+
+        end = time.perf_counter() + self.apply_s
+        while time.perf_counter() < end:
+            pass
+        return {}
+
+    def idle(self, deadline):
+        self.idle_calls.append((self.k, deadline))
+        return False
+
+    def publish_step(self, k_ns, meas, refs, ahead=True):
+        import time
+
+        self.k = k_ns // 10**6
+        self.cmd_stamp[:] = [k_ns, k_ns]
+        self.cmd_wall[:] = [time.perf_counter()] * 2
+
+    def spin_until(self, done, deadline, clock=None, step=False):
+        return done()
+
+    def publish_outputs(self, *a, **kw):
+        pass
+
+    def send_ahead(self, j):
+        pass
+
+    def progress(self, k, steps, last):
+        pass
+
+    def pause_due(self, k):
+        return None
+
+
+@pytest.mark.parametrize("apply_s,forced", [(0.0, False), (2e-3, True)])
+def test_realtime_in_one_process_gives_the_spare_time_callbacks_a_turn_at_least_every_10_steps(
+    apply_s, forced
+):
+    """
+    The recorder's callbacks (``idle``) run in the time before a tick; without any, all of them.
+
+    With steps that take twice a period there is no time to spare: every 11th step runs
+    ``idle(None)`` first (all that is due), so the recorder's queues never hold more than about
+    ten steps. With steps that leave time, idle runs before each tick, bounded by it.
+    """
+    from reconfig_insmc.ros.sim_stepping import _IDLE_AT_LEAST_EVERY
+
+    sim = _StepSim(apply_s)
+    steps = 60
+    k, reason, _ = Realtime(sim)._run(0, steps, __import__("time").perf_counter())
+    assert (k, reason) == (steps, "end")
+    during = [s for s, d in sim.idle_calls]
+    unbounded = [s for s, d in sim.idle_calls if d is None]
+    if forced:
+        assert len(unbounded) == steps // (_IDLE_AT_LEAST_EVERY + 1)
+        assert all(b - a == _IDLE_AT_LEAST_EVERY + 1 for a, b in zip(unbounded, unbounded[1:]))
+    else:
+        assert unbounded == [] and len(set(during)) >= steps - 2

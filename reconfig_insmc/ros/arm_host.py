@@ -1,13 +1,16 @@
 """
-``arm_host``: the nodes of one run in one process, spun by one executor.
+``arm_host``: the nodes of one run in one process, spun by one thread.
 
 What a ROS 2 component container does for C++ nodes: the simulator, every module controller
 and the recorder stay separate nodes, each with its own name, namespace, parameters and
 topics, as when they run as processes (a module still sees only its own topics), but they
-share one process, one DDS participant and one executor thread. Messages between them are
-delivered in-process (Fast DDS intra-process delivery), and a step costs no context switch
-between processes. It is the run's fast mode (``reconfig-insmc run --processes one``); the
-decentralized run of one process per node is the default.
+share one process, one DDS participant and one thread. Messages between them are delivered
+in-process (Fast DDS intra-process delivery), and a step costs no context switch between
+processes. The simulator and the modules share one executor; the recorder has its own, which
+the simulator spins in the time a step leaves to spare (and after each lockstep step), so
+that its callbacks never come between a state and its command. It is the run's fast mode
+(``reconfig-insmc run --processes one``); the decentralized run of one process per node is the
+default.
 
     arm_host PLAN.json [--ros-args ...]
 
@@ -26,7 +29,9 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
+from typing import Callable
 
 NODE_NAME = "arm_host"
 ROLES = ("recorder", "module", "simulator")
@@ -79,8 +84,36 @@ def _usage_errors() -> tuple:
     return (ConfigError, ModuleParameterError, RecorderParameterError, StartupError)
 
 
+def spare_time_spinner(executor, node) -> Callable[[float | None], bool]:
+    """
+    Return ``idle(deadline)``: run ``node``'s due callbacks on its own ``executor``.
+
+    One callback at a time until none is due or ``deadline`` (``time.perf_counter``; None:
+    none left) has passed; returns whether any ran. ``node.callbacks`` counts the callbacks
+    that ran (the recorder's subscriptions): an executor's ``spin_once`` does not say.
+    """
+
+    def idle(deadline: float | None = None) -> bool:
+        ran = False
+        while deadline is None or time.perf_counter() < deadline:
+            before = node.callbacks
+            executor.spin_once(timeout_sec=_POLL_S)
+            if node.callbacks == before:
+                break
+            ran = True
+        return ran
+
+    return idle
+
+
+#: how long ``spin_once`` of the spare-time executor waits for a callback (s): it runs the
+#: ones already due, not the ones still to come
+_POLL_S = 1e-6
+
+
 def run_host(plan: list[dict], stop: list) -> int:
     """Make the plan's nodes, run the simulator with all of them, close; return the exit code."""
+    import rclpy
     from rclpy.executors import ExternalShutdownException
 
     from reconfig_insmc.ros import common as rc
@@ -89,6 +122,7 @@ def run_host(plan: list[dict], stop: list) -> int:
     made: list = []
     sim = recorder = None
     executor = rc.events_executor()
+    spare = rc.events_executor()  # the recorder's, spun by the simulator (sim.idle)
     code = rc.EXIT_OK
     label = ""
     try:
@@ -100,18 +134,18 @@ def run_host(plan: list[dict], stop: list) -> int:
             made.append(node)
             if spec["role"] == "simulator":
                 sim = node
+            elif spec["role"] == "recorder":
+                recorder = node
+                spare.add_node(node)
             else:
-                if spec["role"] == "recorder":
-                    recorder = node
                 executor.add_node(node)
         if recorder is not None:
-            recorder.defer()
-            sim.idle = recorder.drain
+            sim.idle = spare_time_spinner(spare, recorder)
         label = "simulator"
         code = sim.run_process(stop, executor) or rc.EXIT_OK
         if recorder is not None:
             label = "recorder"
-            rec_code = recorder.run_process(stop, executor)
+            rec_code = recorder.run_process(stop, spare)
             code = code or rec_code
     except (KeyboardInterrupt, ExternalShutdownException):
         code = rc.EXIT_INTERRUPTED
@@ -124,12 +158,17 @@ def run_host(plan: list[dict], stop: list) -> int:
         if sim is not None:
             code = sim.close_process(code)
         if recorder is not None:
+            if sim is not None and rclpy.ok():
+                sim.idle(None)  # what has arrived is recorded before the bag closes
             code = recorder.close_process(code) or code
         for node in reversed(made):
-            if node is not sim:
+            if node is recorder:
+                spare.remove_node(node)
+            elif node is not sim:
                 executor.remove_node(node)
             node.destroy_node()
         executor.shutdown(timeout_sec=1.0)
+        spare.shutdown(timeout_sec=1.0)
     return code
 
 

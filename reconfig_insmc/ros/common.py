@@ -29,7 +29,7 @@ def _reliable(depth: int, durability: DurabilityPolicy) -> QoSProfile:
 #: step data: reliable, volatile; a reliable writer with KEEP_LAST drops unacknowledged samples
 #: once its history is full, so the depth covers a recorder that falls 1000 messages behind
 #: (10000 was tried: a module node restarted mid-run then got its states seconds late)
-STEP_QOS = _reliable(1000, DurabilityPolicy.VOLATILE)
+STEP_QOS = _reliable(3000, DurabilityPolicy.VOLATILE)
 #: announcements and run status: the last value reaches late joiners
 LATCHED_QOS = _reliable(1, DurabilityPolicy.TRANSIENT_LOCAL)
 #: the recorder keeps everything until it is written

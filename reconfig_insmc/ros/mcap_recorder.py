@@ -40,7 +40,6 @@ import math
 import struct
 import sys
 import time
-from collections import deque
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import rclpy
@@ -218,8 +217,8 @@ class McapRecorder(Node):
         except McapIOError as exc:
             raise ParameterError(f"output: {exc}") from None
         add_run_meta(self.writer, self.run_meta_text)
-        self.deferred = False
-        self._queue: deque = deque()  # (write, bytes) of the step topics, see defer()
+        #: subscription callbacks run so far: whether spinning its executor did anything
+        self.callbacks = 0
         self._subs = []
         for topic, msg_type in self.topics.items():
             self._subscribe(topic, msg_type)
@@ -238,51 +237,16 @@ class McapRecorder(Node):
         latched = topic in interfaces.LATCHED_TOPICS
         offered = ros_common.LATCHED_QOS if latched else ros_common.STEP_QOS
         channel = self.writer.add_topic(topic, msg_type, [offered])
-        callback = self._make_callback(topic, channel, msg_type)
-        if not latched:
-            callback = self._deferrable(callback)
-        qos = ros_common.RECORDER_LATCHED_QOS if latched else ros_common.RECORDER_QOS
-        self._subs.append(
-            self.create_subscription(message_class(msg_type), topic, callback, qos, raw=True)
-        )
-
-    def _deferrable(self, write: Callable[[bytes], None]) -> Callable[[bytes], None]:
-        queue = self._queue
+        write = self._make_callback(topic, channel, msg_type)
 
         def on_message(data: bytes) -> None:
-            if self.deferred:
-                queue.append((write, data))
-            else:
-                write(data)
-
-        return on_message
-
-    def defer(self) -> None:
-        """
-        Queue the messages of the step topics instead of writing them at once.
-
-        For a process that runs this node with others in one thread (``arm_host``): the
-        messages are written when :meth:`drain` is called, in the time the step loop has to
-        spare, not in the callbacks that come between a module's state and its command.
-        What is queued counts as recorded only once it is written.
-        """
-        self.deferred = True
-
-    def drain(self, deadline: float | None = None, clock=time.perf_counter) -> bool:
-        """Write queued messages until none is left or ``deadline`` (on ``clock``); any written."""
-        queue = self._queue
-        if not queue:
-            return False
-        popleft = queue.popleft
-        if deadline is None:
-            while queue:
-                write, data = popleft()
-                write(data)
-            return True
-        while queue and clock() < deadline:
-            write, data = popleft()
+            self.callbacks += 1
             write(data)
-        return True
+
+        qos = ros_common.RECORDER_LATCHED_QOS if latched else ros_common.RECORDER_QOS
+        self._subs.append(
+            self.create_subscription(message_class(msg_type), topic, on_message, qos, raw=True)
+        )
 
     def add_module(self, name: str) -> None:
         """
@@ -471,8 +435,6 @@ class McapRecorder(Node):
 
     def periodic(self) -> None:
         """Each 0.1 s of wall time: the finish deadline, and what the readers matched."""
-        if self.targets is not None:
-            self.drain()  # the run is over: what is queued is all there is to write
         self.check_deadline()
         if not self.writer.closed:
             self.update_matched()
@@ -493,7 +455,6 @@ class McapRecorder(Node):
         """Close the bag (idempotent) and log the per-topic counts."""
         if self.writer.closed:
             return
-        self.drain()  # nothing queued is lost
         subs, self._subs = self._subs, []
         for sub in subs:
             self.destroy_subscription(sub)
@@ -519,7 +480,6 @@ class McapRecorder(Node):
             if interfaces.supervisor_gone():
                 stop.append("supervisor gone")
                 break
-            self.drain()
             executor.spin_until_future_complete(self.done, timeout_sec=0.1)
         if stop:
             self.get_logger().warning(f"{stop[0]}: closing the recording early")

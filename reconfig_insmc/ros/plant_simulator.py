@@ -148,8 +148,9 @@ class PlantSimulator(Node):
         self.names = [m.name for m in self.layout.modules]
         self.ex = None
         self.shares_executor = False  # True: arm_host's executor, with the process's other nodes
-        #: work of the other nodes of this process for the step loop's spare time:
-        #: ``idle(deadline)`` (perf_counter; None: all of it) returns whether it did any
+        #: the callbacks of the process's nodes that wait for the step loop's spare time (on
+        #: an executor of their own): ``idle(deadline)`` (perf_counter; None: until none is
+        #: due) runs them and returns whether any ran
         self.idle: Callable[[float | None], bool] = _nothing
         self.stop: list = []  # a signal's name once SIGINT or SIGTERM arrived
         self.modules = ModuleSet(self.get_logger())
@@ -264,19 +265,27 @@ class PlantSimulator(Node):
         return cb
 
     # ------------------------------------------------------------------ start-up
-    def spin_until(self, done, deadline: float, clock=time.monotonic) -> bool:
+    def spin_until(
+        self, done, deadline: float, clock=time.monotonic, step: bool = False
+    ) -> bool:
         """
         Process callbacks until ``done()`` or the deadline (on ``clock``); return whether done.
 
         The executor runs in this thread: EventsExecutor cannot spin in a background thread
         (rclpy 7.1.6), and one thread also keeps the GIL out of the step's critical path.
+        ``step``: a step's wait for its commands, which leaves :attr:`idle` out; any other
+        wait runs it too.
         """
         ex = self.ex
         if self.stop:
             raise KeyboardInterrupt(self.stop[0])
         if interfaces.supervisor_gone():
             raise KeyboardInterrupt("the runner that started this node is gone")
+        idle = None if step or self.idle is _nothing else self.idle
+        wait = 0.05 if idle is None else 0.001
         while not done():
+            if idle is not None:
+                idle(None)
             left = deadline - clock()
             if left <= 0:
                 # past the deadline: still take what has already arrived, without waiting
@@ -285,7 +294,7 @@ class PlantSimulator(Node):
                         break
                     ex.spin_once(timeout_sec=0.0)
                 return done()
-            ex.spin_once(timeout_sec=min(left, 0.05))
+            ex.spin_once(timeout_sec=min(left, wait))
         return True
 
     def wait_for_modules(self, deadline: float) -> None:

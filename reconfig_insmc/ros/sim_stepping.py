@@ -156,10 +156,14 @@ class Lockstep(Stepper):
             present = sim.modules.present()
             awaited = [i for i in range(n) if names[i] not in lost and names[i] in present]
             if len(awaited) == n:
-                sim.spin_until(lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout)
+                sim.spin_until(
+                    lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout, step=True
+                )
             else:
                 sim.spin_until(
-                    lambda: all(stamps[i] == k_ns for i in awaited), time.monotonic() + timeout
+                    lambda: all(stamps[i] == k_ns for i in awaited),
+                    time.monotonic() + timeout,
+                    step=True,
                 )
             got = [s == k_ns for s in stamps]
             late = [i for i in awaited if not got[i]]
@@ -291,21 +295,30 @@ class Realtime(Stepper):
         shared = sim.shares_executor
         spin_once, idle = sim.ex.spin_once, sim.idle
         later: deque = deque()  # shared: work that can wait for spare time (_spare)
+        behind = 0  # shared: steps since idle() last ran every callback that was due
         while k < steps:
             tick = start + k * h
             now = time.perf_counter()
             if now < tick:
                 _collect()
                 now = time.perf_counter()
+            if shared:
+                behind += 1
+                if behind > _IDLE_AT_LEAST_EVERY:  # no spare time for a while: the recording
+                    idle(None)  # goes first, so that the recorder's queues stay short
+                    behind = 0
+                    now = time.perf_counter()
             if now < tick:
                 if shared:
                     while now < tick - 2e-4:
                         if idle(tick - 2e-4):
                             pass  # the recorder wrote what the step sent
-                        elif later and tick - now > _LATER_NEEDS_S:
-                            later.popleft()()
                         else:
-                            spin_once(timeout_sec=tick - now - 2e-4)
+                            behind = 0
+                            if later and tick - now > _LATER_NEEDS_S:
+                                later.popleft()()
+                            else:
+                                spin_once(timeout_sec=tick - now - 2e-4)
                         now = time.perf_counter()
                 else:
                     time.sleep(max(0.0, tick - now - 2e-4))
@@ -335,7 +348,7 @@ class Realtime(Stepper):
             stamps = sim.cmd_stamp
             deadline = tick + frac * h
             sim.spin_until(
-                lambda: all(s == k_ns for s in stamps), deadline, clock=time.perf_counter
+                lambda: all(s == k_ns for s in stamps), deadline, time.perf_counter, step=True
             )
             now = time.perf_counter()
             for i in range(n):
@@ -410,6 +423,9 @@ def _collect() -> None:
 _GC_YOUNG, _GC_MIDDLE = gc.get_threshold()[:2]
 #: the spare time before a tick that a piece of deferred work needs to start (s)
 _LATER_NEEDS_S = 3e-4
+#: realtime in one process: steps without spare time after which the callbacks left for
+#: ``idle`` (the recorder's) run anyway, late as the step then is (about 12 messages a step)
+_IDLE_AT_LEAST_EVERY = 10
 
 
 _NCPU = os.cpu_count() or 1
