@@ -470,7 +470,7 @@ class PlantSimulator(Node):
 
     def publish_step(self, k_ns: int, meas, refs, ahead: bool = True) -> None:
         """
-        Publish step k's clock and states; then compute and send the reference ahead.
+        Publish step k's states and clock; then compute and send the reference ahead.
 
         The states go out serialized (:mod:`reconfig_insmc.ros.cdr`): one message per module.
         The reference chunks due go first only when step k's own sample has not gone out yet
@@ -482,14 +482,14 @@ class PlantSimulator(Node):
         first = self.chunks.sent <= j
         if first:
             self.send_ahead(j)
-        if k % self._clock_every == 0:
-            self.pub_clock.publish(self._clock.pack(k_ns))
-            self.count(interfaces.CLOCK)
         layouts, pubs = self._state_layouts, self.pub_state
         for i, m in enumerate(meas):
             pubs[i].publish(layouts[i].pack(k_ns, m.q, m.theta_m, m.dq, m.dtheta_m))
         for t in self._state_topics:
             self.count(t)
+        if k % self._clock_every == 0:  # after the states: a module's clock callback (its
+            self.pub_clock.publish(self._clock.pack(k_ns))  # TimeSource) then comes after
+            self.count(interfaces.CLOCK)  # its command, not before (in one process)
         if ahead and not first:
             self.send_ahead(j)
 
