@@ -208,3 +208,67 @@ def test_realtime_priority_says_so_when_not_permitted_and_goes_on(monkeypatch):
     assert calls == [(0, os.SCHED_FIFO, 50)]
     (level, text), = node.log.lines
     assert level == "warning" and "not permitted" in text and "normal scheduling" in text
+
+
+def _outputs(config):
+    import rclpy
+
+    from reconfig_insmc.core.config import load_arm_config
+    from reconfig_insmc.ros.sim_outputs import Outputs
+
+    class _Node:  # what Outputs needs of a node: publishers
+        def create_publisher(self, *a, **kw):
+            return None
+
+    cfg = load_arm_config(config)
+    out = Outputs(_Node(), lambda *a, **kw: None, 25.0, 10.0)
+    out.prepare(cfg, [m.name for m in cfg.modules])
+    assert rclpy is not None
+    return cfg, out
+
+
+@pytest.mark.parametrize("config", ["a", "b"])
+def test_marker_bytes_decode_to_the_markers_and_end_at_the_plants_end_effector(config):
+    """
+    The markers' bytes decode to the MarkerArray that rclpy serializes from the Python message.
+
+    The bytes are a template with its stamps and coordinates written in place. The link strip
+    ends at the plant's end effector (the plant's own kinematics, with its rotors), the target
+    at the reference's.
+    """
+    from builtin_interfaces.msg import Time
+    from visualization_msgs.msg import MarkerArray
+
+    from reconfig_insmc.core.simulation import SimulationCore
+
+    cfg, out = _outputs(config)
+    core = SimulationCore(cfg)
+    rng = random.Random(3)
+    for k in range(0, 400, 57):
+        _, meas, _ = core.observe(k)
+        row = core.apply(k, [rng.uniform(-0.05, 0.05) for _ in meas], meas)
+        k_ns = STAMPS[k % len(STAMPS)]
+        got = deserialize_message(out._markers.pack(k_ns, out.marker_values(row)), MarkerArray)
+        stamp = Time(sec=k_ns // 10**9, nanosec=k_ns % 10**9)
+        # as rclpy serializes the Python message (its colours are float32 in the bytes)
+        assert got == deserialize_message(serialize_message(out.markers(stamp, row)), MarkerArray)
+        links, joints, ee, target, wall = got.markers
+        assert all(m.header.stamp == stamp for m in got.markers)
+        end = links.points[-1]
+        assert max(abs(a - b) for a, b in zip((end.x, end.y, end.z), row["ee"])) < 1e-12
+        assert (ee.pose.position.x, ee.pose.position.y) == (end.x, end.y)
+        assert joints.points == links.points[:-1] and len(joints.points) == cfg.n
+        p = target.pose.position
+        assert (p.x, p.y, p.z) == tuple(float(c) for c in row["ee_ref"])
+
+
+def test_a_patch_layout_refuses_a_template_that_does_not_hold_each_value_once():
+    """A build that drops or repeats a value cannot be patched: one clear error."""
+    from geometry_msgs.msg import Point
+
+    ok = cdr.PatchLayout(lambda st, v: Point(x=v[0], y=v[1], z=v[2]), 0, 3, serialize_message)
+    got = deserialize_message(ok.pack(0, [1.5, -2.0, 3.25]), Point)
+    assert got == Point(x=1.5, y=-2.0, z=3.25)
+    for build in (lambda st, v: Point(x=v[0], y=v[0], z=v[2]), lambda st, v: Point(x=v[0])):
+        with pytest.raises(cdr.CdrError):
+            cdr.PatchLayout(build, 0, 3, serialize_message)

@@ -88,6 +88,52 @@ class Layout:
         return _ENCAPSULATION_LE + self._struct.pack(*args)
 
 
+class PatchLayout:
+    """
+    A message of fixed shape as bytes with its stamps and doubles written in place.
+
+    For a shape too irregular for a :class:`Layout` (a MarkerArray: strings, nested sequences).
+    ``build(stamps, values)`` returns the message with the ``(sec, nanosec)`` of ``stamps`` in
+    its ``n_stamps`` stamp fields and ``values`` in its ``n_values`` float64 fields. It is
+    serialized once with distinct sentinels (``serialize``, rclpy's own): each one must occur
+    exactly once in the bytes, and its offset is where :meth:`pack` writes. Raises CdrError if
+    a sentinel is missing or repeated (a field ``build`` does not copy as given).
+    """
+
+    def __init__(self, build, n_stamps: int, n_values: int, serialize):
+        stamps = [(_SEC_SENTINEL + i, _NSEC_SENTINEL - i) for i in range(n_stamps)]
+        values = [_VALUE_SENTINEL + i for i in range(n_values)]
+        template = serialize(build(stamps, values))
+        if template[:4] != _ENCAPSULATION_LE:
+            raise CdrError(f"expected little-endian CDR, got header {template[:4].hex()}")
+        self._template = bytes(template)
+        self._stamps = [self._offset(_STAMP.pack(*st)) for st in stamps]
+        self._values = [self._offset(_F64.pack(v)) for v in values]
+
+    def _offset(self, pattern: bytes) -> int:
+        t = self._template
+        at = t.find(pattern)
+        if at < 0 or t.find(pattern, at + 1) >= 0:
+            raise CdrError(f"a field of the template is {'repeated' if at >= 0 else 'missing'}")
+        return at
+
+    def pack(self, stamp_ns: int, values) -> bytes:
+        """Return the message's bytes: every stamp ``stamp_ns`` (sim time, ns), ``values``."""
+        buf = bytearray(self._template)
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        for off in self._stamps:
+            _STAMP.pack_into(buf, off, sec, nsec)
+        for off, v in zip(self._values, values, strict=True):
+            _F64.pack_into(buf, off, v)
+        return bytes(buf)
+
+
+_STAMP, _F64 = struct.Struct("<iI"), struct.Struct("<d")
+#: template values no real field holds: 8 bytes each, distinct, exact as doubles and stamps
+_VALUE_SENTINEL = 123456789.125
+_SEC_SENTINEL, _NSEC_SENTINEL = 0x7FFE0000, 999_999_999
+
+
 def joint_state_layout(
     names: list[str], positions: int, velocities: int, efforts: int, frame_id: str = ""
 ) -> Layout:

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-from builtin_interfaces.msg import Duration
+from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PointStamped, WrenchStamped
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
@@ -87,6 +88,11 @@ class Outputs:
         arm = build_arm_model(cfg, with_rotors=False)
         self._vis_model, self._vis_data = arm.model, arm.model.createData()
         self._vis_joints, self._vis_ee = arm.link_joint_ids, arm.ee_frame
+        npts = len(self._vis_joints) + 1
+        # the markers as bytes: building and converting the Python message took about 0.4 ms
+        self._markers = cdr.PatchLayout(
+            self._marker_array, 5, 3 * npts + 3 * (npts - 1) + 13, serialize_message
+        )
 
     def publish(self, k: int, k_ns: int, row: dict, status, later=None) -> None:
         """
@@ -116,7 +122,7 @@ class Outputs:
         stamp = self._stamp
         interfaces.ns_to_stamp(k_ns, stamp)
         if k % self._marker_every == 0:
-            self.pub_markers.publish(self.markers(stamp, row))
+            self.pub_markers.publish(self._markers.pack(k_ns, self.marker_values(row)))
             self.count(interfaces.MARKERS)
         if k % self._diag_every == 0:
             self.publish_status(stamp, *status)
@@ -149,34 +155,57 @@ class Outputs:
         self.pub_diag.publish(arr)
         self.count(interfaces.DIAGNOSTICS)
 
-    def markers(self, stamp, row: dict) -> MarkerArray:
-        """Draw the links through the joints, the joints, the end effector and the wall."""
+    def marker_values(self, row: dict) -> list[float]:
+        """
+        Return the markers' coordinates of a step (m): links, joints, end effector, target, wall.
+
+        The points through the joints to the end effector (forward kinematics of ``row['q']``),
+        the same points without the last, the end effector, its target, the wall's centre and
+        its orientation (a quaternion x, y, z, w): the values of :meth:`markers`.
+        """
         model, data = self._vis_model, self._vis_data
         pin.framesForwardKinematics(model, data, np.asarray(row["q"], dtype=float))
         pts = [data.oMi[j].translation for j in self._vis_joints]
         pts.append(data.oMf[self._vis_ee].translation)
-        links = _marker(stamp, 0, Marker.LINE_STRIP, (0.04, 0.0, 0.0), (0.2, 0.4, 0.8, 1.0))
-        links.points = [_point(p) for p in pts]
-        joints = _marker(stamp, 1, Marker.SPHERE_LIST, (0.07,) * 3, (0.9, 0.6, 0.1, 1.0))
-        joints.points = links.points[:-1]
-        ee = _marker(stamp, 2, Marker.SPHERE, (0.05,) * 3, (0.8, 0.1, 0.1, 1.0))
-        ee.pose.position = links.points[-1]
-        target = _marker(stamp, 3, Marker.SPHERE, (0.03,) * 3, (0.1, 0.8, 0.1, 0.8))
-        target.pose.position = _point(row["ee_ref"])
-        wall = _marker(stamp, 4, Marker.CUBE, (0.005, 0.8, 0.8), (0.6, 0.6, 0.6, 0.4))
-        d = self.cfg.constraint.wall(row["t"])[0]
         n = self._normal
-        ref = np.asarray(row["ee_ref"])
-        wall.pose.position = _point(n * d + ref - n * (n @ ref))
+        ref = np.asarray(row["ee_ref"], dtype=float)
+        d = self.cfg.constraint.wall(row["t"])[0]
+        out = [float(c) for p in pts for c in p]
+        out += out[: 3 * (len(pts) - 1)]
+        out += [float(c) for c in pts[-1]] + [float(c) for c in ref]
+        out += [float(c) for c in n * d + ref - n * (n @ ref)]
+        out += list(_quat_x_to(n))
+        return out
+
+    def markers(self, stamp, row: dict) -> MarkerArray:
+        """Draw the links through the joints, the joints, the end effector and the wall."""
+        return self._marker_array([(stamp.sec, stamp.nanosec)] * 5, self.marker_values(row))
+
+    def _marker_array(self, stamps, v) -> MarkerArray:
+        """Return the MarkerArray of :meth:`marker_values` ``v`` with ``stamps`` (sec, nanosec)."""
+        npts = len(self._vis_joints) + 1
+        stamp = [Time(sec=sec, nanosec=nsec) for sec, nsec in stamps]
+        pts = [Point(x=v[i], y=v[i + 1], z=v[i + 2]) for i in range(0, 3 * npts, 3)]
+        j = 3 * npts
+        joints_pts = [
+            Point(x=v[i], y=v[i + 1], z=v[i + 2]) for i in range(j, j + 3 * (npts - 1), 3)
+        ]
+        j += 3 * (npts - 1)
+        links = _marker(stamp[0], 0, Marker.LINE_STRIP, (0.04, 0.0, 0.0), (0.2, 0.4, 0.8, 1.0))
+        links.points = pts
+        joints = _marker(stamp[1], 1, Marker.SPHERE_LIST, (0.07,) * 3, (0.9, 0.6, 0.1, 1.0))
+        joints.points = joints_pts
+        ee = _marker(stamp[2], 2, Marker.SPHERE, (0.05,) * 3, (0.8, 0.1, 0.1, 1.0))
+        ee.pose.position = Point(x=v[j], y=v[j + 1], z=v[j + 2])
+        target = _marker(stamp[3], 3, Marker.SPHERE, (0.03,) * 3, (0.1, 0.8, 0.1, 0.8))
+        target.pose.position = Point(x=v[j + 3], y=v[j + 4], z=v[j + 5])
+        wall = _marker(stamp[4], 4, Marker.CUBE, (0.005, 0.8, 0.8), (0.6, 0.6, 0.6, 0.4))
+        wall.pose.position = Point(x=v[j + 6], y=v[j + 7], z=v[j + 8])
         o = wall.pose.orientation
-        o.x, o.y, o.z, o.w = _quat_x_to(n)
+        o.x, o.y, o.z, o.w = v[j + 9: j + 13]
         out = MarkerArray()
         out.markers = [links, joints, ee, target, wall]
         return out
-
-
-def _point(p) -> Point:
-    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
 
 def _marker(stamp, mid: int, mtype: int, scale, color) -> Marker:
