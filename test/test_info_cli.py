@@ -68,12 +68,12 @@ TOPICS = {
 }
 #: (reliability, durability, depth) offered per topic
 QOS = {
-    "/clock": ("reliable", "volatile", 1000),
-    "/joint1/state": ("reliable", "volatile", 1000),
+    "/clock": ("reliable", "volatile", 3000),
+    "/joint1/state": ("reliable", "volatile", 3000),
     "/end_effector/actual": ("best_effort", "volatile", 5),
     "/modules": ("reliable", "transient_local", 1),
     "/run_status": ("reliable", "transient_local", 1),
-    "/diagnostics": ("reliable", "volatile", 1000),
+    "/diagnostics": ("reliable", "volatile", 3000),
 }
 
 
