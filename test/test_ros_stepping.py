@@ -255,3 +255,44 @@ def test_realtime_in_one_process_gives_the_spare_time_callbacks_a_turn_at_least_
         assert all(b - a == _IDLE_AT_LEAST_EVERY + 1 for a, b in zip(unbounded, unbounded[1:]))
     else:
         assert unbounded == [] and len(set(during)) >= steps - 2
+
+
+def test_the_clock_goes_out_after_the_steps_states():
+    """
+    ``/clock`` follows the states of its step.
+
+    In one process a module's clock callback then comes after its command, not between its
+    state and its command.
+    """
+    import types
+
+    from reconfig_insmc.core import interfaces
+    from reconfig_insmc.ros import cdr
+    from reconfig_insmc.ros.plant_simulator import PlantSimulator
+
+    sent = []
+
+    def pub(name):
+        return types.SimpleNamespace(publish=lambda data: sent.append(name))
+
+    meas = [types.SimpleNamespace(q=0.1, theta_m=10.0, dq=0.0, dtheta_m=0.0)] * 2
+    sim = types.SimpleNamespace(
+        core=types.SimpleNamespace(period_ns=10**6),
+        episodes=types.SimpleNamespace(k0=0),
+        chunks=types.SimpleNamespace(sent=10**9),
+        _clock_every=10,
+        _clock=cdr.clock_layout(),
+        pub_clock=pub("clock"),
+        _state_layouts=[cdr.joint_state_layout(["j", "j_motor"], 2, 2, 0)] * 2,
+        pub_state=[pub("state1"), pub("state2")],
+        _state_topics=["/joint1/state", "/joint2/state"],
+        count=lambda topic: sent.append("count " + topic),
+        send_ahead=lambda j: sent.append("ahead"),
+    )
+    PlantSimulator.publish_step(sim, 20 * 10**6, meas, [], ahead=False)
+    published = [s for s in sent if not s.startswith("count")]
+    assert published == ["state1", "state2", "clock"], sent
+    assert "count " + interfaces.CLOCK in sent
+    sent.clear()
+    PlantSimulator.publish_step(sim, 21 * 10**6, meas, [], ahead=True)  # no clock at step 21
+    assert [s for s in sent if not s.startswith("count")] == ["state1", "state2", "ahead"]
