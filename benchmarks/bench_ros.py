@@ -315,21 +315,13 @@ def floor(config: str, controller: str, duration: float, mode: str, out: Path) -
     The simulator is patched (benchmarks/_whatif_simulator.py: free_plant, no_outputs,
     no_clock) and no recorder runs; what is left is the messaging of the step itself.
     """
-    import re
-
     from profile_lockstep import run_profiled
 
     res = run_profiled(
         config, controller, duration, mode, out, "none",
         whatif="free_plant,no_outputs,no_clock", recorder=False,
     )
-    log = Path(res.get("simulator_log", "")).read_text() if res.get("simulator_log") else ""
-    m = re.search(r"finished (\d+) steps at (\d+) steps/s(.*)", log)
-    if not m:
-        return {"text": f"no result (simulator exit {res.get('simulator_exit')})"}
-    sps = float(m.group(2))
-    rest = m.group(3).strip()
-    return {"steps_per_s": sps, "text": f"{sps:.0f} steps/s" + (f" {rest}" if rest else "")}
+    return _finished(res.get("simulator_log"), f"simulator exit {res.get('simulator_exit')}")
 
 
 def floor_one(
@@ -342,15 +334,24 @@ def floor_one(
     The default switches the plant, the outputs and the recorder off, as :func:`floor` does;
     ``whatif=""`` with ``recorder=False`` is the run without its recorder alone.
     """
-    import re
-
     from profile_lockstep import run_host_whatif
 
     res = run_host_whatif(config, controller, duration, mode, out, whatif, recorder)
-    log = Path(res["log"]).read_text() if res.get("log") else ""
+    return _finished(res.get("log"), f"arm_host exit {res.get('exit')}")
+
+
+def _finished(log_path: str | None, failed: str) -> dict:
+    """
+    Return a floor's steps/s and its text, from the simulator's "finished" line in its log.
+
+    ``failed``: what the text says when the log holds no such line.
+    """
+    import re
+
+    log = Path(log_path).read_text() if log_path else ""
     m = re.search(r"finished (\d+) steps at (\d+) steps/s(.*)", log)
     if not m:
-        return {"text": f"no result (arm_host exit {res.get('exit')})"}
+        return {"text": f"no result ({failed})"}
     sps = float(m.group(2))
     rest = m.group(3).strip()
     return {"steps_per_s": sps, "text": f"{sps:.0f} steps/s" + (f" {rest}" if rest else "")}
