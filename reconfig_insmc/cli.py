@@ -169,10 +169,21 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _check_node_environment() -> None:
+    """Raise UserError for an environment the node processes would refuse (timer slack)."""
+    from reconfig_insmc.ros.common import timer_slack_from_env
+
+    try:
+        timer_slack_from_env()
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
 def cmd_run(args) -> int:
     from reconfig_insmc.core.config import ConfigError
     from reconfig_insmc.runner import RunError, ScheduleError, run
 
+    _check_node_environment()
     if args.processes == "one" and args.schedule:
         raise UserError(
             "--schedule starts and stops module processes: it needs --processes per-node"
@@ -404,6 +415,7 @@ def cmd_replay(args) -> int:
     import os
 
     path = Path(args.file)
+    _check_node_environment()
     if args.verify:
         return _replay_verify(path, args)
     rate = _replay_number("--rate", args.rate, float, 0.0, True, note=" (0 = as fast as possible)")

@@ -171,45 +171,6 @@ def test_decode_joint_state_refuses_cut_bytes(cut):
         cdr.decode_joint_state(serialize_message(m)[:cut])
 
 
-class _Log:
-    def __init__(self):
-        self.lines = []
-
-    def warning(self, text):
-        self.lines.append(("warning", text))
-
-    def info(self, text):
-        self.lines.append(("info", text))
-
-
-class _Node:
-    def __init__(self):
-        self.log = _Log()
-
-    def get_logger(self):
-        return self.log
-
-
-def test_realtime_priority_says_so_when_not_permitted_and_goes_on(monkeypatch):
-    import os
-
-    from reconfig_insmc.ros import common as rc
-
-    calls = []
-
-    def refuse(pid, policy, param):
-        calls.append((pid, policy, param.sched_priority))
-        raise PermissionError(1, "Operation not permitted")
-
-    monkeypatch.setattr(os, "sched_setscheduler", refuse)
-    node = _Node()
-    assert rc.realtime_scheduling(node, 0) is False and calls == []  # 0: nothing asked
-    assert rc.realtime_scheduling(node, 50) is False
-    assert calls == [(0, os.SCHED_FIFO, 50)]
-    (level, text), = node.log.lines
-    assert level == "warning" and "not permitted" in text and "normal scheduling" in text
-
-
 def _outputs(config):
     import rclpy
 

@@ -123,15 +123,95 @@ def declare_parameters(node, spec: dict, error=ValueError) -> dict:
     return values
 
 
+#: the environment variable that sets a node process's timer slack (ns; 0: the system's)
+TIMER_SLACK_ENV = "RECONFIG_INSMC_TIMER_SLACK_NS"
+TIMER_SLACK_NS = 1  # the default: a timed wait ends when it is due, not up to 50 us later
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30  # linux/prctl.h
+
+
+def _prctl():
+    """Return libc's prctl, or None where there is none (not Linux)."""
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+def timer_slack_ns() -> int | None:
+    """Return the calling thread's timer slack (ns), or None where the system does not say."""
+    prctl = _prctl()
+    if prctl is None or not sys.platform.startswith("linux"):
+        return None
+    ns = prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    return None if ns < 0 else int(ns)
+
+
+def set_timer_slack(ns: int) -> int | None:
+    """
+    Set the calling thread's timer slack to ``ns`` nanoseconds (>= 1); return the value now.
+
+    Linux lets a timed wait (a ``sleep``, an executor's ``spin_once`` with a timeout, even a
+    timeout of 0) end up to the slack later than asked, 50 us by default for normal threads,
+    which is a twentieth of a 1 kHz period for every wait that finds nothing to do. Threads
+    inherit the slack of the thread that creates them, so set it before ``rclpy.init`` to
+    cover the middleware's threads too. Any user may lower it; SCHED_FIFO threads ignore it.
+    Does nothing and returns None where prctl is not there (not Linux).
+    """
+    if ns < 1:
+        raise ValueError(f"timer slack must be >= 1 ns, got {ns}")
+    import ctypes
+
+    prctl = _prctl()
+    if prctl is None or not sys.platform.startswith("linux"):
+        return None
+    if prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(int(ns)), 0, 0, 0) != 0:
+        return None
+    return timer_slack_ns()
+
+
+def timer_slack_from_env(environ=None) -> int | None:
+    """
+    Return the node processes' timer slack (ns) from ``RECONFIG_INSMC_TIMER_SLACK_NS``.
+
+    Unset or empty: :data:`TIMER_SLACK_NS` (1 ns); ``0``: None (keep the system's slack);
+    raises ValueError for anything but a whole number >= 0.
+    """
+    import os
+
+    text = (os.environ if environ is None else environ).get(TIMER_SLACK_ENV, "").strip()
+    if not text:
+        return TIMER_SLACK_NS
+    try:
+        ns = int(text)
+    except ValueError:
+        ns = -1
+    if ns < 0:
+        raise ValueError(
+            f"{TIMER_SLACK_ENV}={text!r}: must be a whole number of ns (0: the system's slack)"
+        )
+    return ns or None
+
+
 def init_rclpy(node_name: str, args=None) -> bool:
     """
     rclpy.init without rclpy's own signal handlers (the caller uses :func:`stop_signals`).
 
-    Malformed ``--ros-args`` print one error line naming the node and return False.
+    First the process's timer slack is set (:func:`timer_slack_from_env`), so that every
+    thread rclpy and the middleware start inherit it. Malformed ``--ros-args`` or a bad
+    ``RECONFIG_INSMC_TIMER_SLACK_NS`` print one error line naming the node and return False.
     """
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    try:
+        slack = timer_slack_from_env()
+    except ValueError as exc:
+        print(f"{node_name}: error: {exc}", file=sys.stderr)
+        return False
+    if slack is not None:
+        set_timer_slack(slack)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - rcl reports malformed --ros-args as RCLError
