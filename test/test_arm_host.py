@@ -280,36 +280,47 @@ def test_interrupted_host_keeps_a_readable_recording(tmp_path):
     assert counts["/joint1/state"] - counts["/joint1/command"] in (0, 1), counts
 
 
-class _Executor:
-    """An executor with ``due`` callbacks of ``cost_s`` each: spin_once runs one, if any."""
+class _Sub:
+    """A subscription with messages waiting: take_message hands them out one by one."""
 
-    def __init__(self, node, due, cost_s=0.0):
-        self.node, self.due, self.cost_s, self.spins = node, due, cost_s, 0
+    def __init__(self, name, n, cost_s=0.0):
+        self.msg_type, self.raw, self.cost_s = object, True, cost_s
+        self.waiting = [f"{name}{i}".encode() for i in range(n)]
+        self.got, self.handle = [], self
 
-    def spin_once(self, timeout_sec=None):
-        self.spins += 1
-        if self.due:
-            self.due -= 1
-            self.node.callbacks += 1
-            end = time.perf_counter() + self.cost_s
-            while time.perf_counter() < end:
-                pass
+    def take_message(self, msg_type, raw):
+        assert msg_type is self.msg_type and raw is True
+        end = time.perf_counter() + self.cost_s
+        while time.perf_counter() < end:
+            pass
+        return (self.waiting.pop(0), {}) if self.waiting else None
+
+    def callback(self, data):
+        self.got.append(data)
 
 
-def test_the_recorders_executor_runs_what_is_due_and_stops_at_the_deadline():
-    """``idle(None)`` runs every due callback; ``idle(deadline)`` stops once it has passed."""
+def test_the_recorder_records_what_has_arrived_and_stops_at_the_deadline():
+    """``record_arrived(None)`` takes every waiting message; a deadline stops it."""
     import types
 
-    from reconfig_insmc.ros.arm_host import spare_time_spinner
+    from reconfig_insmc.ros.mcap_recorder import McapRecorder
 
-    node = types.SimpleNamespace(callbacks=0)
-    ex = _Executor(node, due=5)
-    idle = spare_time_spinner(ex, node)
-    assert idle(None) is True and node.callbacks == 5 and ex.spins == 6  # the 6th found none
-    assert idle(None) is False and ex.spins == 7
-    ex.due, ex.cost_s = 100, 2e-3
+    ticks = []
+    rec = types.SimpleNamespace(
+        _subs=[_Sub("a", 3), _Sub("b", 2)], _next_periodic=0.0,
+        periodic=lambda: ticks.append(time.monotonic()),
+    )
+    record = McapRecorder.record_arrived.__get__(rec)
+    assert record(None) is True
+    assert rec._subs[0].got == [b"a0", b"a1", b"a2"] and rec._subs[1].got == [b"b0", b"b1"]
+    assert record(None) is False and len(ticks) == 1  # the periodic check: once per 0.1 s
+    rec._next_periodic = 0.0
+    assert record(None) is False and len(ticks) == 2
+    slow = _Sub("c", 100, cost_s=2e-3)
+    rec._subs.append(slow)
     t0 = time.perf_counter()
-    assert idle(t0 + 0.01) is True
-    assert time.perf_counter() - t0 < 0.01 + 2 * ex.cost_s
-    assert 0 < node.callbacks - 5 <= 6 and ex.due > 0  # what is left waits for the next turn
-    assert idle(time.perf_counter() - 1.0) is False and ex.spins == 7 + node.callbacks - 5
+    assert record(t0 + 0.01) is True
+    assert time.perf_counter() - t0 < 0.01 + 2 * slow.cost_s
+    assert 0 < len(slow.got) <= 6 and slow.waiting  # what is left waits for the next turn
+    assert record(time.perf_counter() - 1.0) is False
+    assert record(None) is True and len(slow.got) == 100 and not slow.waiting

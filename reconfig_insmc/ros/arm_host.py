@@ -6,9 +6,12 @@ and the recorder stay separate nodes, each with its own name, namespace, paramet
 topics, as when they run as processes (a module still sees only its own topics), but they
 share one process, one DDS participant and one thread. Messages between them are delivered
 in-process (Fast DDS intra-process delivery), and a step costs no context switch between
-processes. The simulator and the modules share one executor; the recorder has its own, which
-the simulator spins in the time a step leaves to spare (and after each lockstep step), so
-that its callbacks never come between a state and its command. It is the run's fast mode
+processes. The simulator and the modules share one executor. No executor spins the recorder
+while the simulator runs: in the time a step leaves to spare (and after each lockstep step) the
+simulator's thread takes what has arrived on the recorder's subscriptions and records it
+(:meth:`McapRecorder.record_arrived`), so that its writes never come between a state and its
+command, and a look that finds nothing does not wait. Once the simulator is done, the
+recorder gets an executor of its own to finish the recording. It is the run's fast mode
 (``reconfig-insmc run --processes one``); the decentralized run of one process per node is the
 default.
 
@@ -29,9 +32,7 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
-from typing import Callable
 
 NODE_NAME = "arm_host"
 ROLES = ("recorder", "module", "simulator")
@@ -84,33 +85,6 @@ def _usage_errors() -> tuple:
     return (ConfigError, ModuleParameterError, RecorderParameterError, StartupError)
 
 
-def spare_time_spinner(executor, node) -> Callable[[float | None], bool]:
-    """
-    Return ``idle(deadline)``: run ``node``'s due callbacks on its own ``executor``.
-
-    One callback at a time until none is due or ``deadline`` (``time.perf_counter``; None:
-    none left) has passed; returns whether any ran. ``node.callbacks`` counts the callbacks
-    that ran (the recorder's subscriptions): an executor's ``spin_once`` does not say.
-    """
-
-    def idle(deadline: float | None = None) -> bool:
-        ran = False
-        while deadline is None or time.perf_counter() < deadline:
-            before = node.callbacks
-            executor.spin_once(timeout_sec=_POLL_S)
-            if node.callbacks == before:
-                break
-            ran = True
-        return ran
-
-    return idle
-
-
-#: how long ``spin_once`` of the spare-time executor waits for a callback (s): it runs the
-#: ones already due, not the ones still to come
-_POLL_S = 1e-6
-
-
 def run_host(plan: list[dict], stop: list) -> int:
     """Make the plan's nodes, run the simulator with all of them, close; return the exit code."""
     import rclpy
@@ -122,7 +96,8 @@ def run_host(plan: list[dict], stop: list) -> int:
     made: list = []
     sim = recorder = None
     executor = rc.events_executor()
-    spare = rc.events_executor()  # the recorder's, spun by the simulator (sim.idle)
+    spare = rc.events_executor()  # the recorder's, once the simulator is done
+    in_spare = False
     code = rc.EXIT_OK
     label = ""
     try:
@@ -135,16 +110,18 @@ def run_host(plan: list[dict], stop: list) -> int:
             if spec["role"] == "simulator":
                 sim = node
             elif spec["role"] == "recorder":
-                recorder = node
-                spare.add_node(node)
-            else:
+                recorder = node  # in no executor while the simulator runs: sim.idle takes its
+            else:  # messages (record_arrived), so that nothing of it waits on the step's thread
                 executor.add_node(node)
         if recorder is not None:
-            sim.idle = spare_time_spinner(spare, recorder)
+            sim.idle = recorder.record_arrived
         label = "simulator"
         code = sim.run_process(stop, executor) or rc.EXIT_OK
         if recorder is not None:
             label = "recorder"
+            recorder.record_arrived(None)
+            spare.add_node(recorder)  # what comes late, and the recorder's own timer
+            in_spare = True
             rec_code = recorder.run_process(stop, spare)
             code = code or rec_code
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -163,7 +140,8 @@ def run_host(plan: list[dict], stop: list) -> int:
             code = recorder.close_process(code) or code
         for node in reversed(made):
             if node is recorder:
-                spare.remove_node(node)
+                if in_spare:
+                    spare.remove_node(node)
             elif node is not sim:
                 executor.remove_node(node)
             node.destroy_node()

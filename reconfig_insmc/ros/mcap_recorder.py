@@ -217,9 +217,8 @@ class McapRecorder(Node):
         except McapIOError as exc:
             raise ParameterError(f"output: {exc}") from None
         add_run_meta(self.writer, self.run_meta_text)
-        #: subscription callbacks run so far: whether spinning its executor did anything
-        self.callbacks = 0
         self._subs = []
+        self._next_periodic = 0.0  # record_arrived: when periodic() is due (time.monotonic)
         for topic, msg_type in self.topics.items():
             self._subscribe(topic, msg_type)
         from diagnostic_msgs.msg import DiagnosticStatus
@@ -237,16 +236,38 @@ class McapRecorder(Node):
         latched = topic in interfaces.LATCHED_TOPICS
         offered = ros_common.LATCHED_QOS if latched else ros_common.STEP_QOS
         channel = self.writer.add_topic(topic, msg_type, [offered])
-        write = self._make_callback(topic, channel, msg_type)
-
-        def on_message(data: bytes) -> None:
-            self.callbacks += 1
-            write(data)
-
+        on_message = self._make_callback(topic, channel, msg_type)
         qos = ros_common.RECORDER_LATCHED_QOS if latched else ros_common.RECORDER_QOS
         self._subs.append(
             self.create_subscription(message_class(msg_type), topic, on_message, qos, raw=True)
         )
+
+    def record_arrived(self, deadline: Optional[float] = None) -> bool:
+        """
+        Record the messages that have arrived, without an executor; return whether there were.
+
+        For a process whose one thread has other work first (``arm_host``), which then spins no
+        executor with this node: each subscription's messages are taken with rcl's take, as an
+        executor would take them, and written by the same callback; nothing waits, and a pass
+        that finds nothing costs about a microsecond per topic. ``deadline``
+        (``time.perf_counter``; None: everything that has arrived) bounds it. The 0.1 s check
+        of :meth:`periodic` runs here when it is due.
+        """
+        took = False
+        clock = time.perf_counter
+        for sub in self._subs:  # a module announced meanwhile appends its topics: taken too
+            handle, msg_type, raw, on_message = sub.handle, sub.msg_type, sub.raw, sub.callback
+            while deadline is None or clock() < deadline:
+                taken = handle.take_message(msg_type, raw)
+                if taken is None:
+                    break
+                on_message(taken[0])
+                took = True
+        now = time.monotonic()
+        if now >= self._next_periodic:
+            self._next_periodic = now + 0.1
+            self.periodic()
+        return took
 
     def add_module(self, name: str) -> None:
         """
