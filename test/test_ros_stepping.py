@@ -296,3 +296,64 @@ def test_the_clock_goes_out_after_the_steps_states():
     sent.clear()
     PlantSimulator.publish_step(sim, 21 * 10**6, meas, [], ahead=True)  # no clock at step 21
     assert [s for s in sent if not s.startswith("count")] == ["state1", "state2", "ahead"]
+
+
+class _CountingExecutor:
+    def __init__(self):
+        self.spins = []
+
+    def spin_once(self, timeout_sec=None):
+        self.spins.append(timeout_sec)
+
+
+class _CommandSub:
+    """A command subscription with messages that have arrived: take_message hands them out."""
+
+    def __init__(self, waiting, got):
+        self.msg_type, self.waiting, self.got, self.handle = object(), list(waiting), got, self
+
+    def take_message(self, msg_type, raw):
+        assert msg_type is self.msg_type and raw is True
+        return (self.waiting.pop(0), None) if self.waiting else None
+
+    def callback(self, data):
+        self.got.append(data)
+
+
+def _deadline_sim():
+    import types
+
+    from reconfig_insmc.ros import plant_simulator as ps
+
+    got = []
+    sim = types.SimpleNamespace(
+        ex=_CountingExecutor(), stop=[], idle=ps._nothing, _drain=12, got=got,
+        shares_executor=False,
+        _episode_command_subs=[_CommandSub([b"a1", b"a2"], got), _CommandSub([b"b1"], got)],
+    )
+    sim.take_arrived_commands = ps.PlantSimulator.take_arrived_commands.__get__(sim)
+    sim.spin_until = ps.PlantSimulator.spin_until.__get__(sim)
+    return sim
+
+
+def test_past_a_steps_deadline_the_commands_that_arrived_are_taken_without_waiting():
+    """A step's wait past its deadline takes what has arrived (rcl's take), spins nothing."""
+    sim = _deadline_sim()
+    assert sim.spin_until(lambda: len(sim.got) == 3, -1.0, lambda: 0.0, step=True) is True
+    assert sim.got == [b"a1", b"a2", b"b1"] and sim.ex.spins == []
+    assert sim.spin_until(lambda: False, -1.0, lambda: 0.0, step=True) is False
+    assert sim.ex.spins == []
+
+
+@pytest.mark.parametrize("shared,step", [(False, False), (True, True), (True, False)])
+def test_past_another_waits_deadline_the_executor_runs_what_is_due(shared, step):
+    """
+    Not a step's wait (start-up), or one process: callbacks of any kind, spun without waiting.
+
+    In one process the modules compute in this executor: what a step left undone runs there
+    (their commands count as missed: test_arm_host.py), not before the next step's states.
+    """
+    sim = _deadline_sim()
+    sim.shares_executor = shared
+    assert sim.spin_until(lambda: False, -1.0, lambda: 0.0, step=step) is False
+    assert sim.ex.spins == [0.0] * 12 and sim.got == []

@@ -173,6 +173,8 @@ class PlantSimulator(Node):
         )
         self.episodes = Episodes(self.publish_event)
         self._module_io: dict[str, tuple] = {}  # module -> (state publisher, reference publisher)
+        self._command_subs: dict = {}  # module -> its command subscription
+        self._episode_command_subs: list = []  # those of this episode's modules
         self._slot: dict[str, int] = {}  # module -> its index in this episode
         self.counts: dict[str, int] = {}
         self.controllers: dict[str, str] = {}
@@ -213,9 +215,10 @@ class PlantSimulator(Node):
                     self.create_publisher(JointState, t["state"], rc.STEP_QOS),
                     self.create_publisher(JointTrajectory, t["reference"], rc.STEP_QOS),
                 )
-                self.create_subscription(
+                self._command_subs[name] = self.create_subscription(
                     JointState, t["command"], self._command_cb(name), rc.STEP_QOS, raw=True
                 )
+        self._episode_command_subs = [self._command_subs[n] for n in names]
         self.pub_state = [self._module_io[n][0] for n in names]
         self.pub_ref = [self._module_io[n][1] for n in names]
         self._slot = {n: i for i, n in enumerate(names)}
@@ -288,14 +291,37 @@ class PlantSimulator(Node):
                 idle(None)
             left = deadline - clock()
             if left <= 0:
-                # past the deadline: still take what has already arrived, without waiting
-                for _ in range(self._drain):
-                    if done():
-                        break
-                    ex.spin_once(timeout_sec=0.0)
+                # past the deadline: still take what has already arrived, without waiting; in
+                # one process (a shared executor) the modules' callbacks that are due run too, so
+                # that what a step left undone does not queue up before the next step's states
+                if step and not self.shares_executor:
+                    self.take_arrived_commands()
+                else:
+                    for _ in range(self._drain):
+                        if done():
+                            break
+                        ex.spin_once(timeout_sec=0.0)
                 return done()
             ex.spin_once(timeout_sec=min(left, wait))
         return True
+
+    def take_arrived_commands(self) -> None:
+        """
+        Take the commands that have arrived in this process, at once; run their callback.
+
+        With rcl's take, from this episode's command subscriptions: what a step's deadline
+        still counts. An executor's ``spin_once`` would not do: one that finds nothing waits,
+        at least 20 us even with a timeout of 0, and up to 115 us with the default timer slack
+        (docs/benchmarks.md, finding 12). The executor later finds nothing left to take for
+        these.
+        """
+        for sub in self._episode_command_subs:
+            handle, msg_type, on_command = sub.handle, sub.msg_type, sub.callback
+            while True:
+                taken = handle.take_message(msg_type, True)
+                if taken is None:
+                    break
+                on_command(taken[0])
 
     def wait_for_modules(self, deadline: float) -> None:
         """Wait until the modules of the first arm have announced themselves; assemble it."""
