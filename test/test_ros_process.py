@@ -19,6 +19,7 @@ pytest.importorskip("rclpy")
 from reconfig_insmc.ros import common as rc  # noqa: E402
 
 HAS_SLACK = rc.timer_slack_ns() is not None
+_START_NS = 50_000  # the probe processes' slack before they set theirs (Linux's default)
 
 
 class _Log:
@@ -121,20 +122,20 @@ def _probe(value):
     env.pop(rc.TIMER_SLACK_ENV, None)
     if value is not None:
         env[rc.TIMER_SLACK_ENV] = value
-    return subprocess.run(
-        [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=60
+    return subprocess.run(  # the child starts from a known slack, whatever this process has
+        [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=60,
+        preexec_fn=(lambda: rc.set_timer_slack(_START_NS)) if HAS_SLACK else None,
     )
 
 
 @pytest.mark.skipif(not HAS_SLACK, reason="no timer slack (not Linux)")
 def test_a_node_process_and_the_threads_it_starts_get_the_timer_slack():
-    mine = rc.timer_slack_ns()  # what a child of this process starts with
     r = _probe(None)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["1", "1", "1"]  # its thread, a later one, /proc/PID
-    r = _probe("0")  # the system's slack: what the process inherited
+    r = _probe("0")  # the system's slack: what the process started with
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == [str(mine)] * 3 and mine != 1
+    assert r.stdout.split() == [str(_START_NS)] * 3
 
 
 def test_a_bad_timer_slack_is_one_error_line():
