@@ -311,6 +311,7 @@ class _CommandSub:
 
     def __init__(self, waiting, got):
         self.msg_type, self.waiting, self.got, self.handle = object(), list(waiting), got, self
+        self.raw = True
 
     def take_message(self, msg_type, raw):
         assert msg_type is self.msg_type and raw is True

@@ -254,15 +254,8 @@ class McapRecorder(Node):
         of :meth:`periodic` runs here when it is due.
         """
         took = False
-        clock = time.perf_counter
         for sub in self._subs:  # a module announced meanwhile appends its topics: taken too
-            handle, msg_type, raw, on_message = sub.handle, sub.msg_type, sub.raw, sub.callback
-            while deadline is None or clock() < deadline:
-                taken = handle.take_message(msg_type, raw)
-                if taken is None:
-                    break
-                on_message(taken[0])
-                took = True
+            took = ros_common.take_arrived(sub, deadline) or took
         now = time.monotonic()
         if now >= self._next_periodic:
             self._next_periodic = now + 0.1

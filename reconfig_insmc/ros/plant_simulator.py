@@ -316,12 +316,7 @@ class PlantSimulator(Node):
         these.
         """
         for sub in self._episode_command_subs:
-            handle, msg_type, on_command = sub.handle, sub.msg_type, sub.callback
-            while True:
-                taken = handle.take_message(msg_type, True)
-                if taken is None:
-                    break
-                on_command(taken[0])
+            rc.take_arrived(sub)
 
     def wait_for_modules(self, deadline: float) -> None:
         """Wait until the modules of the first arm have announced themselves; assemble it."""
