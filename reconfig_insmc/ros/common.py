@@ -155,6 +155,8 @@ def _prctl():
     """Return libc's prctl, or None where there is none (not Linux)."""
     import ctypes
 
+    if not sys.platform.startswith("linux"):
+        return None
     try:
         return ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
@@ -164,7 +166,7 @@ def _prctl():
 def timer_slack_ns() -> int | None:
     """Return the calling thread's timer slack (ns), or None where the system does not say."""
     prctl = _prctl()
-    if prctl is None or not sys.platform.startswith("linux"):
+    if prctl is None:
         return None
     ns = prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
     return None if ns < 0 else int(ns)
@@ -186,7 +188,7 @@ def set_timer_slack(ns: int) -> int | None:
     import ctypes
 
     prctl = _prctl()
-    if prctl is None or not sys.platform.startswith("linux"):
+    if prctl is None:
         return None
     if prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(int(ns)), 0, 0, 0) != 0:
         return None
