@@ -358,3 +358,44 @@ def test_past_another_waits_deadline_the_executor_runs_what_is_due(shared, step)
     sim.shares_executor = shared
     assert sim.spin_until(lambda: False, -1.0, lambda: 0.0, step=step) is False
     assert sim.ex.spins == [0.0] * 12 and sim.got == []
+
+
+class _RejoinSim:
+    """A simulator with joint2 lost at step 10 and a restarted node whose command is stamped."""
+
+    def __init__(self, stamp_ns):
+        import types
+
+        self.names = ["joint1", "joint2"]
+        self.cmd_stamp = [0, stamp_ns]
+        self.lost_stamp = {"joint2": 10 * 10**6}
+        self.core = types.SimpleNamespace(period_ns=10**6)
+        self.modules = types.SimpleNamespace(lost={"joint2": "old"}, restarted=lambda n: True)
+        self.episodes = types.SimpleNamespace(events=[])
+        self.log = types.SimpleNamespace(info=lambda text: None)
+
+    def get_logger(self):
+        return self.log
+
+
+@pytest.mark.parametrize("mode,behind,rejoins", [
+    ("lockstep", 0, True), ("lockstep", 1, True), ("lockstep", 2, False),
+    ("lockstep", 400, False), ("realtime", 400, True),
+])
+def test_a_restarted_node_rejoins_a_lockstep_run_once_it_has_caught_up(mode, behind, rejoins):
+    """
+    Lockstep: a new node working through old states stays lost until it answers step k or k-1.
+
+    Else the next step would wait for it, and time out again. Realtime holds the latest
+    command anyway: any step since the loss will do.
+    """
+    from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
+
+    k = 500
+    sim = _RejoinSim((k - behind) * 10**6)
+    stepper = object.__new__(Lockstep if mode == "lockstep" else Realtime)
+    stepper.sim = sim
+    stepper.command_matched = lambda name: True
+    assert stepper.rejoin_check(1, k * 10**6, k * 1e-3) is (behind == 0)
+    assert ("joint2" not in sim.modules.lost) is rejoins
+    assert [e.kind for e in sim.episodes.events] == (["module_rejoined"] if rejoins else [])

@@ -23,6 +23,10 @@ from reconfig_insmc.core.plant import PlantEvent, SimulationAborted
 class Stepper:
     """What both modes share: losing a module that does not answer, and its rejoining."""
 
+    #: how far behind step k a restarted node's command may be for it to rejoin (steps; None:
+    #: any step since the loss)
+    REJOIN_BEHIND: int | None = None
+
     def __init__(self, sim):
         self.sim = sim
 
@@ -44,7 +48,10 @@ class Stepper:
         """
         Take back a lost module that answered; return whether its command is step k's.
 
-        It answered this step, or its restarted node answered any step since it was lost.
+        It answered this step, or its restarted node answered a step since it was lost: in
+        lockstep one at most :attr:`REJOIN_BEHIND` steps before step k, so that a new node
+        still working through the states it got while it started (the run went on without
+        it) rejoins once it has caught up, not while the next step's wait would time out.
         """
         sim = self.sim
         name = sim.names[i]
@@ -52,7 +59,9 @@ class Stepper:
         restarted = sim.modules.restarted(name)
         if restarted and not self.command_matched(name):
             return False  # its command writer has not matched us and the recorder yet
-        if s == k_ns or (restarted and s > sim.lost_stamp[name]):
+        behind = self.REJOIN_BEHIND
+        recent = behind is None or s >= k_ns - behind * sim.core.period_ns
+        if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
             del sim.modules.lost[name]
             sim.episodes.events.append(
                 PlantEvent(
@@ -88,6 +97,8 @@ class Stepper:
 
 class Lockstep(Stepper):
     """Step k waits for every module's command stamped t_k."""
+
+    REJOIN_BEHIND = 1  # a lost module is not waited for: its command may come after the check
 
     def __init__(self, sim):
         super().__init__(sim)
