@@ -7,7 +7,8 @@ Live reconfiguration and module faults, through the real nodes.
   consistent initial state and every module's integral states restart from z(0) = -e(0);
 * live: a module node started for a new place while the run goes on, then stopped (SIGINT);
 * a fault: a module SIGKILLed mid-run is lost (timeout policy, event, diagnostics), the run
-  finishes with a complete recording, and a node restarted for that place rejoins.
+  finishes with a complete recording, and a node restarted for that place rejoins, its
+  controller starting afresh at the step it rejoins at.
 
 The pure parts (matching announcements to arm descriptions, schedules, which nodes change) are
 tested without ROS at the end.
@@ -358,9 +359,9 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         assert len(target) == 1, node_processes(did)
         killed = target[0]
         os.kill(killed, signal.SIGKILL)
-        # the new node starts at once: its start-up (about a second) and matching (one to two)
-        # take wall time in which the simulator runs on with joint2's torque held; a new node
-        # announces itself after the simulator has noticed the loss (0.5 s), as asserted below
+        # the new node starts at once: until the simulator hears it, it runs on with joint2's
+        # torque held; the new node may announce itself before or after the simulator has
+        # noticed the loss (0.5 s): either way it is a restart, and the run pauses for it
         restarted = _start_module(
             cli.out / "params" / "joint2.yaml", "joint2", did, tmp_path / "joint2.log"
         )
@@ -412,19 +413,26 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         (interfaces.stamp_to_ns(m.header.stamp), m.effort[3])
         for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])
     ]
-    k_lost = int(round(lost * 1000))
-    held = [u for s, u in js if k_lost * 1_000_000 <= s < int(round(back * 1000)) * 1_000_000]
-    assert (
-        len(held) > 10 and len(set(held)) == 1
-    ), "the hold policy keeps one torque while the module is lost"
+    k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
+    applied = dict(js)
+    held = [applied[k * 1_000_000] for k in range(k_lost, k_back)]
+    assert held and held == [applied[(k_lost - 1) * 1_000_000]] * len(
+        held
+    ), "the hold policy keeps the last torque while the module is lost"
     cmds = {
         interfaces.stamp_to_ns(m.header.stamp): m.effort[0]
         for _, _, _, m in read_messages(bag, topics=["/joint2/command"])
     }
-    after = [(s, u) for s, u in js if s > int(round(back * 1000)) * 1_000_000]
+    after = [(s, u) for s, u in js if s >= k_back * 1_000_000]
     assert after and all(
         cmds.get(s) == u for s, u in after
-    ), "after the rejoin the plant applies joint2's commands"
+    ), "from the rejoin on the plant applies joint2's commands"
+    # the new node's controller starts at the rejoin, the first step it is applied at: a fresh
+    # controller fed the recorded states and reference from there answers as it did, bit for
+    # bit (one that had run open loop on the states before would have wound up)
+    assert _fresh_controller_commands(bag, "joint2", killed, k_back, 300) == [
+        cmds.get(k * 1_000_000) for k in range(k_back, k_back + 300)
+    ]
     # before the kill, joint2's commands are those of the in-process run
     ref, _, _ = simulate(load_arm_config("a"), "insmc", lost)
     # (the last command before the kill may have reached the simulator and not the recorder)
@@ -443,6 +451,44 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         and s.level == DiagnosticStatus.ERROR
         for s in diags
     ), [s.name for s in diags]
+
+
+def _fresh_controller_commands(bag, module: str, killed_pid: int, k0: int, steps: int):
+    """
+    Return the commands a fresh controller computes for steps k0.. from the recording.
+
+    With the parameters the restarted node (not the killed one, pid ``killed_pid``) announced,
+    its recorded states, and the reference samples it was sent (the latest for each step).
+    """
+    from reconfig_insmc.core.controllers import JointReference, ModuleMeasurement
+    from reconfig_insmc.core.module_params import controller_from_parameters
+
+    params, states, refs = None, {}, {}
+    topics = [interfaces.MODULES, f"/{module}/state", f"/{module}/reference"]
+    for topic, _, _, m in read_messages(bag, topics=topics):
+        if topic == interfaces.MODULES:
+            values = {kv.key: kv.value for kv in m.values}
+            if m.name == module and not values.get("instance", "").startswith(f"{killed_pid}-"):
+                params = {
+                    k[len(interfaces.PARAM_PREFIX):]: json.loads(v)
+                    for k, v in values.items()
+                    if k.startswith(interfaces.PARAM_PREFIX)
+                }
+        elif topic.endswith("/state"):
+            states[interfaces.stamp_to_ns(m.header.stamp)] = m
+        else:
+            start = interfaces.stamp_to_ns(m.header.stamp)
+            for p in m.points:
+                t = start + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec
+                refs[t] = (p.positions[0], p.velocities[0], p.accelerations[0])
+    assert params is not None, "the restarted node's announcement is recorded"
+    ctl = controller_from_parameters(params)
+    out = []
+    for k in range(k0, k0 + steps):
+        m = states[k * 1_000_000]
+        meas = ModuleMeasurement(m.position[0], m.velocity[0], m.position[1], m.velocity[1])
+        out.append(ctl.step(meas, JointReference(*refs[k * 1_000_000]), k * 1e-3))
+    return out
 
 
 # --------------------------------------------------------------------------- pure parts

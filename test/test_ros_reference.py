@@ -54,3 +54,63 @@ def test_chunks_cover_every_step_once_two_chunks_ahead():
         sent += due
         assert chunks.sent >= min(j + n, steps)  # a sample is out at least a chunk ahead
     assert sent == [(0, n), (n, 2 * n), (2 * n, steps)]
+
+
+def test_the_chunks_sent_again_repeat_what_went_out_from_a_step_on():
+    """The samples already sent, from step j on, in pieces that end on chunk boundaries."""
+    cfg = load_arm_config("a")
+    core = SimulationCore(cfg, share_reference=True)
+    n, steps = REFERENCE_CHUNK_STEPS, 5 * REFERENCE_CHUNK_STEPS
+    chunks = ReferenceChunks(ReferenceAhead(core), ["joint1", "joint2"], steps, core.period_ns)
+    for j in range(n + 1):
+        chunks.due(j)
+    assert chunks.sent == 3 * n
+    assert chunks.again(n + 37) == [(n + 37, 2 * n), (2 * n, 3 * n)]
+    assert chunks.again(2 * n) == [(2 * n, 3 * n)]
+    assert chunks.again(3 * n) == [] and chunks.again(-5) == [(0, n), (n, 2 * n), (2 * n, 3 * n)]
+
+
+def test_a_reference_started_again_is_an_episode_of_its_own_with_the_same_samples():
+    """
+    From step r on, module i's chunks say an episode starts at step r; the samples are equal.
+
+    Decoded as a module takes them (``cdr.decode_joint_trajectory``): the same sample times
+    (start + time_from_start) and values as before the restart, and time_from_start 0 at r.
+    """
+    from reconfig_insmc.ros import cdr
+
+    cfg = load_arm_config("a")
+    core = SimulationCore(cfg, share_reference=True)
+    n, steps = REFERENCE_CHUNK_STEPS, 5 * REFERENCE_CHUNK_STEPS
+    chunks = ReferenceChunks(ReferenceAhead(core), ["joint1", "joint2"], steps, core.period_ns)
+    chunks.ahead.ahead(steps)
+    for j in range(n + 1):
+        chunks.due(j)
+    start_ns, r = 7 * 10**9, n + 37
+
+    def samples(blob):
+        start, _, points = cdr.decode_joint_trajectory(blob)
+        return start, {start + tau: (p[0], v[0], a[0]) for p, v, a, _, tau in points}
+
+    before = {}
+    for j0, j1 in [(0, n), (n, 2 * n), (2 * n, 3 * n)]:
+        start, got = samples(chunks.chunk(1, start_ns, j0, j1))
+        assert start == start_ns
+        before.update(got)
+    pieces = chunks.restart(1, r)
+    assert pieces == [(r, 2 * n), (2 * n, 3 * n)]
+    after = {}
+    for j0, j1 in pieces + chunks.due(2 * n):
+        start, got = samples(chunks.chunk(1, start_ns, j0, j1))
+        assert start == start_ns + r * core.period_ns
+        after.update(got)
+    assert min(after) == start_ns + r * core.period_ns
+    assert {t: v for t, v in before.items() if t in after} == {
+        t: v for t, v in after.items() if t in before
+    }
+    assert len(after) == 4 * n - r
+    assert cdr.decode_joint_trajectory(chunks.chunk(1, start_ns, r, r + 1))[2][0][4] == 0
+    # module 0 is not restarted: its chunks still count from the episode's start
+    assert cdr.decode_joint_trajectory(chunks.chunk(0, start_ns, r, r + 1))[0] == start_ns
+    with pytest.raises(ValueError, match="starts again"):
+        chunks.chunk(1, start_ns, r - 1, r + 1)

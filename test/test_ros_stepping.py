@@ -8,10 +8,13 @@ overrun counter.
 
 from __future__ import annotations
 
+import types
+
 import pytest
 
 pytest.importorskip("rclpy")
 
+from reconfig_insmc.ros.sim_assembly import RecorderMatching  # noqa: E402
 from reconfig_insmc.ros.sim_stepping import Realtime  # noqa: E402
 
 
@@ -105,16 +108,34 @@ class _RestartSim:
         self.modules.lost["joint2"] = "old"  # lost; a new instance has announced itself
         self.pending = list(announcements)
         self.spins = 0
+        # the recorder had the killed node's writer when it was lost, and has the new one too
+        self.recorder_matching = RecorderMatching()
+        self.recorder_matching.update({"/joint2/command": 1})
+        self.recorder_matching.watch("/joint2/command")
+        self.recorder_matching.update({"/joint2/command": 2})
+        self.names = ["joint1", "joint2"]
+        self.episodes = types.SimpleNamespace(k0=40, events=[])
+        self.resent = []  # (module index, step of the episode) of each restart_reference
 
     def get_logger(self):
         return self.log
+
+    def restart_reference(self, i, j):
+        self.resent.append((i, j))
+
+    def command_topic(self, name):
+        return f"/{name}/command"
 
     def spin_until(self, done, deadline, clock=None):
         while not done():
             if not self.pending:
                 return False
             self.spins += 1
-            self.modules.announced["joint2"].update(self.pending.pop(0))
+            news = self.pending.pop(0)
+            if "recorder" in news:
+                self.recorder_matching.update({"/joint2/command": news["recorder"]})
+            else:
+                self.modules.announced["joint2"].update(news)
         return True
 
 
@@ -135,12 +156,34 @@ def test_lockstep_waits_once_for_a_restarted_node_to_report_every_endpoint_match
     steps = [_counts(1, 0, 0), _counts(2, 0, 0), _counts(2, 1, 0), _counts(2, 1, 1)]
     sim = _RestartSim(steps + [_counts(9, 9, 9)])
     ls = Lockstep(sim)
-    ls.await_restarted()
+    ls.await_restarted(100)
     assert sim.spins == len(steps)  # not one announcement less, and no more
     assert sim.log.lines == []
+    # matched: it gets the reference again from the next step, which then waits for it
+    assert sim.resent == [(1, 101 - 40)] and ls.rejoin_at == {"joint2": 101}
     sim.modules.announced["joint2"].update(_counts(0, 0, 0))
-    ls.await_restarted()  # the same instance: not waited for again
-    assert sim.spins == len(steps)
+    ls.await_restarted(200)  # the same instance: not waited for again
+    assert sim.spins == len(steps) and sim.resent == [(1, 61)]
+
+
+@pytest.mark.parametrize("reports", [
+    [2],  # the new writer matched; the killed one is still counted
+    [0, 1],  # the killed one's lease ran out first, then the new one matched
+])
+def test_a_restarted_node_is_waited_for_until_the_recorder_has_matched_it_too(reports):
+    """
+    The recorder's command reader must have matched the new node's writer: a count above the
+    lowest since the loss (the killed node's writer is counted until its lease runs out).
+    """
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    sim = _RestartSim([_counts(2, 1, 1)] + [{"recorder": n} for n in reports])
+    sim.recorder_matching.update({"/joint2/command": 1})
+    sim.recorder_matching.watch("/joint2/command")  # lost: the killed node's writer counted
+    ls = Lockstep(sim)
+    ls.await_restarted(100)
+    assert sim.spins == 1 + len(reports) and sim.log.lines == []
+    assert ls.rejoin_at == {"joint2": 101}
 
 
 def test_a_restarted_node_that_never_matches_is_reported_and_the_run_goes_on():
@@ -152,9 +195,11 @@ def test_a_restarted_node_that_never_matches_is_reported_and_the_run_goes_on():
     sim = _RestartSim([_counts(2, 1, 0)])
     sim.p["startup_timeout_s"] = 0.3
     t0 = time.monotonic()
-    Lockstep(sim).await_restarted()
+    ls = Lockstep(sim)
+    ls.await_restarted(100)
     assert time.monotonic() - t0 >= 0.3
     assert len(sim.log.lines) == 1 and "joint2" in sim.log.lines[0], sim.log.lines
+    assert sim.resent == [] and ls.rejoin_at == {}  # not waited for at the next step
 
 
 def test_a_restarted_node_taken_off_the_arm_ends_the_wait():
@@ -166,9 +211,11 @@ def test_a_restarted_node_taken_off_the_arm_ends_the_wait():
 
     sim = _RestartSim([_counts(1, 0, 0), {"state": interfaces.LEAVING}])
     t0 = time.monotonic()
-    Lockstep(sim).await_restarted()
+    ls = Lockstep(sim)
+    ls.await_restarted(100)
     assert time.monotonic() - t0 < sim.p["startup_timeout_s"] / 2
     assert sim.spins == 2 and sim.log.lines == []
+    assert sim.resent == [] and ls.rejoin_at == {}
 
 
 class _StepSim:
@@ -364,18 +411,26 @@ class _RejoinSim:
     """A simulator with joint2 lost at step 10 and a restarted node whose command is stamped."""
 
     def __init__(self, stamp_ns):
-        import types
-
         self.names = ["joint1", "joint2"]
         self.cmd_stamp = [0, stamp_ns]
         self.lost_stamp = {"joint2": 10 * 10**6}
         self.core = types.SimpleNamespace(period_ns=10**6)
-        self.modules = types.SimpleNamespace(lost={"joint2": "old"}, restarted=lambda n: True)
-        self.episodes = types.SimpleNamespace(events=[])
+        self.modules = types.SimpleNamespace(
+            lost={"joint2": "old"}, restarted=lambda n: True, running={},
+            instance=lambda n: "new",
+        )
+        self.recorder_matching = RecorderMatching()
+        self.command_topic = lambda name: f"/{name}/command"
+        self.episodes = types.SimpleNamespace(events=[], k0=100)
+        self.chunks = types.SimpleNamespace(first={})
         self.log = types.SimpleNamespace(info=lambda text: None)
+        self.restarted_at = []
 
     def get_logger(self):
         return self.log
+
+    def restart_reference(self, i, j):
+        self.restarted_at.append((i, j))
 
 
 @pytest.mark.parametrize("mode,behind,rejoins", [
@@ -399,3 +454,196 @@ def test_a_restarted_node_rejoins_a_lockstep_run_once_it_has_caught_up(mode, beh
     assert stepper.rejoin_check(1, k * 10**6, k * 1e-3) is (behind == 0)
     assert ("joint2" not in sim.modules.lost) is rejoins
     assert [e.kind for e in sim.episodes.events] == (["module_rejoined"] if rejoins else [])
+    # its controller computed steps the plant did not apply: it starts again at the next step
+    assert sim.restarted_at == ([(1, k + 1 - 100)] if rejoins else [])
+
+
+def test_a_node_whose_reference_started_again_at_its_rejoin_is_not_restarted_again():
+    """The restarted node awaited in lockstep: its controller started at this very step."""
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    k = 500
+    sim = _RejoinSim(k * 10**6)
+    sim.chunks.first[1] = k - 100
+    stepper = Lockstep.__new__(Lockstep)
+    stepper.sim = sim
+    stepper.command_matched = lambda name: True
+    assert stepper.rejoin_check(1, k * 10**6, k * 1e-3) is True
+    assert sim.restarted_at == [] and "joint2" not in sim.modules.lost
+
+
+class _LockstepSim:
+    """
+    A lockstep simulator for ``Lockstep.run``: joint2 was lost before step 0, its restarted
+    node has announced itself with every endpoint matched, and answers the states from
+    ``first`` on.
+
+    ``spin_until`` delivers, for the state last published, joint1's command and (if it
+    answers that step) joint2's; the plant records the torques it is given.
+    """
+
+    def __init__(self, first, steps=12):
+        from reconfig_insmc.ros.sim_assembly import ModuleSet
+
+        self.p = {
+            "expected_recorders": 1,
+            "startup_timeout_s": 0.2,
+            "step_timeout_s": 0.05,
+            "timeout_policy": "hold",
+        }
+        self.log = _Log()
+        self.log.info = self.log.error = lambda text: None
+        self.names = ["joint1", "joint2"]
+        self.modules = ModuleSet(self.log)
+        for nm in self.names:
+            self.modules.announced[nm] = {
+                "state": "module announcement", "instance": "new", **_counts(2, 1, 1)
+            }
+        self.modules.lost["joint2"] = "old"
+        self.recorder_matching = RecorderMatching()
+        self.recorder_matching.watch("/joint2/command")
+        self.recorder_matching.update({"/joint2/command": 1})
+        self.lost_stamp = {"joint2": -(10**6)}
+        self.held_u = {"joint2": 0.5}
+        self.cmd_stamp = [-1, -(10**6)]
+        self.cmd_u = [0.0, 0.5]
+        self.first = first
+        self.episodes = types.SimpleNamespace(k0=0, events=[], flush=lambda: None)
+        self.core = types.SimpleNamespace(
+            period_ns=10**6, h=1e-3, observe=lambda j: (j * 1e-3, [None, None], [None, None]),
+            apply=self._apply,
+        )
+        self.steps = steps
+        self.applied = []  # the torques the plant got, per step
+        self.resent = []
+        self.chunks = types.SimpleNamespace(first={})
+        self.published = -1
+
+    def get_logger(self):
+        return self.log
+
+    def restart_reference(self, i, j):
+        self.resent.append((i, j))
+        self.chunks.first[i] = j
+
+    def command_topic(self, name):
+        return f"/{name}/command"
+
+    def publish_step(self, k_ns, meas, refs):
+        self.published = k_ns
+
+    def spin_until(self, done, deadline, step=False, clock=None):
+        k_ns = self.published
+        self.cmd_stamp[0], self.cmd_u[0] = k_ns, 1.0
+        if k_ns >= self.first * 10**6:
+            self.cmd_stamp[1], self.cmd_u[1] = k_ns, 2.0 + k_ns * 1e-6
+        return done()
+
+    def _apply(self, j, u, meas):
+        self.applied.append(list(u))
+        return {}
+
+    def pause_due(self, k):
+        return None
+
+    def publish_outputs(self, *a):
+        pass
+
+    def idle(self, _):
+        pass
+
+    def progress(self, *a):
+        pass
+
+
+def _lockstep(sim):
+    """Return a Lockstep on ``sim`` whose wait for the restarted node comes at step 4."""
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    ls = Lockstep(sim)
+    ls.last_u["joint2"] = 0.5  # the torque held since the loss
+    ls._awaited.add("new")
+    real = ls.await_restarted
+    ls.await_restarted = lambda k: (ls._awaited.discard("new") if k == 4 else None, real(k))
+    return ls
+
+
+def test_a_matched_restarted_node_is_waited_for_from_the_next_step_and_rejoins_there():
+    """
+    Lockstep: a restarted node that has matched rejoins at the step after, its first applied.
+
+    Its controller then starts on a state whose command the plant applies (it gets the
+    reference from that step on); the steps before hold the lost module's torque.
+    """
+    sim = _LockstepSim(5)
+    ls = _lockstep(sim)
+    assert ls.run(0, sim.steps) == (sim.steps, "end", None, {})
+    assert sim.resent == [(1, 5)]
+    assert [u[1] for u in sim.applied] == [0.5] * 5 + [2.0 + k for k in range(5, sim.steps)]
+    assert [(e.kind, e.module, e.t) for e in sim.episodes.events] == [
+        ("module_rejoined", "joint2", 5e-3)
+    ]
+    assert sim.modules.lost == {} and sim.log.lines == []
+    # the rejoined node's writer is the one the recorder has now: a next restart needs another
+    assert sim.modules.running["joint2"] == "new"
+    assert not sim.recorder_matching.matched_anew("/joint2/command")
+
+
+def test_a_matched_restarted_node_that_misses_its_first_step_rejoins_once_caught_up():
+    """
+    It is waited for up to startup_timeout_s, then it is not lost a second time: a timeout
+    event and a warning, and the caught-up rule.
+    """
+    import time
+
+    sim = _LockstepSim(8)
+    ls = _lockstep(sim)
+    t0 = time.monotonic()
+    ls.run(0, sim.steps)
+    assert time.monotonic() - t0 >= 0.2
+    assert [u[1] for u in sim.applied] == [0.5] * 8 + [2.0 + k for k in range(8, sim.steps)]
+    kinds = [(e.kind, e.module, round(e.t * 1e3)) for e in sim.episodes.events]
+    assert kinds == [("lockstep_timeout", "joint2", 5), ("module_rejoined", "joint2", 8)]
+    # steps 5-7 were computed and not applied: its reference starts again after the rejoin
+    assert sim.resent == [(1, 5), (1, 9)]
+    assert len(sim.log.lines) == 1 and "joint2" in sim.log.lines[0] and "k=5" in sim.log.lines[0]
+
+
+@pytest.mark.parametrize("reports,anew", [
+    ([2], True),  # the new writer matched; the killed one is still counted
+    ([2, 1], True),  # then the killed one's lease ran out
+    ([0, 1], True),  # the lease ran out first, then the new writer matched
+    ([1], False),
+    ([0], False),
+    ([], False),
+])
+def test_the_recorder_has_matched_a_new_writer_once_its_count_rose_above_its_lowest(
+    reports, anew
+):
+    """From one writer when watched: only a rise above the lowest count since tells."""
+    m = RecorderMatching()
+    m.update({"/joint2/command": 1, "/joint1/command": 1})
+    m.watch("/joint2/command")
+    for n in reports:
+        m.update({"/joint2/command": n})
+    assert m.matched_anew("/joint2/command") is anew
+    m.update({"/joint1/command": 5})  # not watched: not a restart
+    assert not m.matched_anew("/joint1/command")
+
+
+def test_a_node_restarted_before_its_old_one_is_found_lost_is_still_a_restart():
+    """
+    The lost instance is the one whose commands the arm took, not the latest announcement.
+
+    A supervisor that restarts a killed node at once: the new node announces itself within
+    the step timeout, before the simulator has declared the old one lost.
+    """
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    sim = _LockstepSim(0)
+    sim.modules.lost.clear()
+    sim.modules.running = {"joint1": "old1", "joint2": "old"}  # at the episode's start
+    sim.modules.announced["joint2"]["instance"] = "new"  # the restarted node's announcement
+    Lockstep(sim).lose(1, 0.5, "no command")
+    assert sim.modules.lost == {"joint2": "old"} and sim.modules.restarted("joint2")
+    assert sim.modules.answering("joint1") == "old1"

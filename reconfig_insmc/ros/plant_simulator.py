@@ -41,6 +41,7 @@ from reconfig_insmc.ros import common as rc
 from reconfig_insmc.ros.sim_assembly import (  # noqa: F401 - match_arrangement: public API
     ModuleSet,
     ReconfigurationError,
+    RecorderMatching,
     StartupError,
     assemble,
     check_layout,
@@ -157,7 +158,7 @@ class PlantSimulator(Node):
         self.create_subscription(
             DiagnosticStatus, interfaces.MODULES, self.modules.on_announce, rc.RECORDER_LATCHED_QOS
         )
-        self._recorder_matched: dict[str, int] = {}
+        self.recorder_matching = RecorderMatching()
         self.create_subscription(
             DiagnosticStatus, interfaces.RECORDER_MATCHED, self.on_recorder_matched, rc.LATCHED_QOS
         )
@@ -230,9 +231,13 @@ class PlantSimulator(Node):
 
     def on_recorder_matched(self, msg: DiagnosticStatus) -> None:
         """Take the recorder's list of the publishers each of its readers matched."""
-        for kv in msg.values:
-            if kv.key.startswith("matched:"):
-                self._recorder_matched[kv.key[len("matched:"):]] = int(kv.value)
+        self.recorder_matching.update(
+            {
+                kv.key[len("matched:"):]: int(kv.value)
+                for kv in msg.values
+                if kv.key.startswith("matched:")
+            }
+        )
 
     def _command_cb(self, name: str):
         topic = self.command_topic(name)
@@ -366,7 +371,8 @@ class PlantSimulator(Node):
                 short.append(f"{name}/command->({readers}/{1 + rec})")
         if rec > 0:  # the recorder's readers must have matched every publisher, or steps are lost
             topics = interfaces.recorded_topics(self.names)
-            short += [f"recorder<-{t}" for t in topics if self._recorder_matched.get(t, 0) < 1]
+            counts = self.recorder_matching.counts
+            short += [f"recorder<-{t}" for t in topics if counts.get(t, 0) < 1]
         return short
 
     def wait_for_matching(self, deadline: float, timeout_name: str = "startup_timeout_s") -> None:
@@ -445,6 +451,9 @@ class PlantSimulator(Node):
         """Start an episode at step k with the arm just assembled and prepared."""
         ep = self.episodes.begin(k, self.cfg, self.names, self.core.period_ns, self.core.h, why)
         self._episode_serial = self.modules.serial
+        self.modules.running = {n: self.modules.instance(n) for n in self.names}
+        for n in self.names:  # for the writer of a node restarted in this episode
+            self.recorder_matching.watch(self.command_topic(n))
         self.publish_description()
         self.chunks = ReferenceChunks(
             self.ahead, self.names, self.total_steps - k, self.core.period_ns
@@ -527,6 +536,13 @@ class PlantSimulator(Node):
             for i in range(len(self.names)):
                 self.pub_ref[i].publish(self.chunks.chunk(i, start_ns, j0, j1))
                 self.count(self._ref_topics[i])
+
+    def restart_reference(self, i: int, j: int) -> None:
+        """Start module i's reference again at step j of the episode, and send it from there."""
+        start_ns = self.episodes.k0 * self.core.period_ns
+        for j0, j1 in self.chunks.restart(i, j):
+            self.pub_ref[i].publish(self.chunks.chunk(i, start_ns, j0, j1))
+            self.count(self._ref_topics[i])
 
     def publish_outputs(self, k: int, k_ns: int, row: dict, later=None) -> None:
         """Publish step k's output topics (not read by the modules); ``later``: see Outputs."""

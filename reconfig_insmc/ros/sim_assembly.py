@@ -105,6 +105,10 @@ class ModuleSet:
         self.last_change = time.monotonic()
         self.lost: dict[str, str] = {}
         self.uncounted: set[str] = set()  # command topics of lost modules: counts unknown
+        #: module -> the node instance whose commands the arm takes (set at an episode's start
+        #: and at a rejoin): a node restarted before its old one was found lost announces
+        #: itself first, and the lost instance is still the old one
+        self.running: dict[str, str] = {}
 
     def on_announce(self, msg) -> None:
         """Take one ``diagnostic_msgs/DiagnosticStatus`` announcement."""
@@ -137,6 +141,10 @@ class ModuleSet:
         """Return the node instance that announced module ``name`` last ("" if none)."""
         return self.announced.get(name, {}).get("instance", "")
 
+    def answering(self, name: str) -> str:
+        """Return the node instance the arm takes module ``name``'s commands from."""
+        return self.running.get(name) or self.instance(name)
+
     def restarted(self, name: str) -> bool:
         """Tell whether the lost module ``name`` is now announced by another node instance."""
         return self.instance(name) != self.lost[name]
@@ -162,3 +170,38 @@ def _place(a):
     if a is None:
         return None
     return (a["state"] == interfaces.LEAVING, a.get("index"), a.get("mount"), a["type"])
+
+
+class RecorderMatching:
+    """
+    The publishers each of the recorder's readers has matched, as the recorder reports them.
+
+    The writer of a killed node stays matched until its lease runs out (seconds), and the
+    writer of the node restarted for it can match before or after that, even before the old
+    node is found lost. So a count alone does not tell whether the new writer has matched;
+    :meth:`matched_anew` does: since :meth:`watch` (when the arm began to take the module's
+    commands from its present node, with one writer), the topic's count rose above its lowest.
+    """
+
+    def __init__(self):
+        self.counts: dict[str, int] = {}
+        self._floor: dict[str, int] = {}
+        self._anew: dict[str, bool] = {}
+
+    def update(self, counts: dict[str, int]) -> None:
+        """Take a report of the recorder: topic -> publishers matched."""
+        self.counts.update(counts)
+        for t, floor in self._floor.items():
+            c = self.counts.get(t, 0)
+            if c > floor:
+                self._anew[t] = True
+            self._floor[t] = min(floor, c)
+
+    def watch(self, topic: str) -> None:
+        """Watch ``topic`` for a new publisher from now on (the present one is matched)."""
+        self._floor[topic] = self.counts.get(topic, 0)
+        self._anew[topic] = False
+
+    def matched_anew(self, topic: str) -> bool:
+        """Tell whether a publisher of ``topic`` has matched since :meth:`watch`."""
+        return self._anew.get(topic, False)

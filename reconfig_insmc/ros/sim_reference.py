@@ -50,18 +50,41 @@ class ReferenceChunks:
         self.n = REFERENCE_CHUNK_STEPS
         self._layouts: dict[tuple, cdr.Layout] = {}
         self.sent = 0  # first step (of the episode) whose chunk has not gone out
+        #: module -> the step of the episode its reference starts at again (a restarted node)
+        self.first: dict[int, int] = {}
 
     def chunk(self, i: int, start_ns: int, j0: int, j1: int) -> bytes:
-        """Return module i's chunk of steps j0..j1-1 of the episode that began at start_ns."""
+        """
+        Return module i's chunk of steps j0..j1-1 of the episode that began at start_ns.
+
+        Its ``header.stamp`` is the episode's start, or for a module whose reference started
+        again at step r (:meth:`restart`) the time of step r, and ``time_from_start`` counts
+        from there; the samples do not change.
+        """
+        r = self.first.get(i, 0)
+        if j0 < r:
+            raise ValueError(f"module {i}'s reference starts again at step {r}, not {j0}")
         key = (i, j1 - j0)
         layout = self._layouts.get(key)
         if layout is None:
             layout = self._layouts[key] = cdr.joint_trajectory_layout([self.names[i]], j1 - j0)
         values = []
         for j in range(j0, j1):
-            tau = j * self.period_ns
+            tau = (j - r) * self.period_ns
             values += [*self.ahead.sample(j, i), tau // 1_000_000_000, tau % 1_000_000_000]
-        return layout.pack(start_ns, *values)
+        return layout.pack(start_ns + r * self.period_ns, *values)
+
+    def restart(self, i: int, r: int) -> list[tuple[int, int]]:
+        """
+        Start module i's reference again at step r of the episode; return the chunks to send.
+
+        For a node restarted in the middle of an episode: its chunks then say that an episode
+        of its own starts at step r, so it starts its controller there, the way every module
+        does at an episode's start (docs/interfaces.md, "Reference"). The chunks returned
+        (:meth:`again`) hold what has gone out from step r on.
+        """
+        self.first[i] = r
+        return self.again(r)
 
     def due(self, j: int) -> list[tuple[int, int]]:
         """
@@ -77,4 +100,20 @@ class ReferenceChunks:
             j0 = self.sent
             self.sent = min(j0 + self.n, self.steps)
             out.append((j0, self.sent))
+        return out
+
+    def again(self, j: int) -> list[tuple[int, int]]:
+        """
+        Return the chunks (steps j0..j1-1) that repeat, from step j on, what has gone out.
+
+        For a node restarted in the middle of an episode, which got none of the chunks sent
+        before it matched: the piece up to the next chunk boundary, then whole chunks, up to
+        :attr:`sent`.
+        """
+        out: list[tuple[int, int]] = []
+        j0 = max(j, 0)
+        while j0 < self.sent:
+            j1 = min((j0 // self.n + 1) * self.n, self.sent)
+            out.append((j0, j1))
+            j0 = j1
         return out

@@ -35,7 +35,7 @@ class Stepper:
         sim = self.sim
         name = sim.names[i]
         policy = sim.p["timeout_policy"]
-        sim.modules.lost[name] = sim.modules.instance(name)
+        sim.modules.lost[name] = sim.modules.answering(name)
         sim.lost_stamp[name] = sim.cmd_stamp[i]
         sim.held_u[name] = 0.0 if policy == "brake" else sim.cmd_u[i]
         sim.modules.uncounted.add(sim.command_topic(name))
@@ -43,6 +43,10 @@ class Stepper:
             PlantEvent(t, "module_lost", name, f"{why}; policy {policy} until it answers again")
         )
         sim.get_logger().error(f"module {name} lost at t = {t:.4f} s: {why}")
+        if sim.modules.restarted(name):  # announced itself before the old one was found lost
+            sim.get_logger().info(
+                f"module {name} restarted (instance {sim.modules.instance(name)}): rejoining"
+            )
 
     def rejoin_check(self, i: int, k_ns: int, t: float) -> bool:
         """
@@ -52,6 +56,11 @@ class Stepper:
         lockstep one at most :attr:`REJOIN_BEHIND` steps before step k, so that a new node
         still working through the states it got while it started (the run went on without
         it) rejoins once it has caught up, not while the next step's wait would time out.
+
+        Unless its reference started again at this very step (a restarted node awaited in
+        lockstep, :meth:`Lockstep.await_restarted`), its reference starts again at the next
+        step: its node computed states whose commands the plant did not apply, and its
+        controller, which integrated them open loop, starts afresh.
         """
         sim = self.sim
         name = sim.names[i]
@@ -63,6 +72,11 @@ class Stepper:
         recent = behind is None or s >= k_ns - behind * sim.core.period_ns
         if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
             del sim.modules.lost[name]
+            sim.modules.running[name] = sim.modules.instance(name)
+            sim.recorder_matching.watch(sim.command_topic(name))
+            j = k_ns // sim.core.period_ns - sim.episodes.k0
+            if sim.chunks.first.get(i) != j:
+                sim.restart_reference(i, j + 1)
             sim.episodes.events.append(
                 PlantEvent(
                     t,
@@ -84,15 +98,25 @@ class Stepper:
 
     def restart_matched(self, name: str) -> bool:
         """
-        Tell whether the restarted node of ``name`` says all its endpoints matched ours.
+        Tell whether the restarted node of ``name`` and the recorders have matched each other.
 
-        Its command writer matched us and the recorders, its ``state`` and ``reference`` readers
-        matched our writers (counts a node does not announce are not waited for).
+        The node says its command writer matched us and the recorders, and its ``state`` and
+        ``reference`` readers matched our writers (counts a node does not announce are not
+        waited for); the recorder says its ``command`` reader matched a new writer since the
+        arm began to take the module's commands from the node now lost. Else the node's first
+        commands could be lost to the recording: a reader gets nothing published before it
+        matched the writer.
         """
-        mods = self.sim.modules
+        sim = self.sim
+        mods = sim.modules
         keys = ("state_publishers", "reference_publishers")
         writers = [mods.matched_count(name, key) for key in keys]
-        return self.command_matched(name) and all(c is None or c >= 1 for c in writers)
+        recorded = int(sim.p["expected_recorders"]) == 0 or sim.recorder_matching.matched_anew(
+            sim.command_topic(name)
+        )
+        return (
+            self.command_matched(name) and all(c is None or c >= 1 for c in writers) and recorded
+        )
 
 
 class Lockstep(Stepper):
@@ -104,16 +128,22 @@ class Lockstep(Stepper):
         super().__init__(sim)
         self.last_u: dict[str, float] = {}  # the commands of the last step, across episodes
         self._awaited: set[str] = set()  # the restarted node instances waited for once
+        #: lost module -> the step from which its matched restarted node is waited for
+        self.rejoin_at: dict[str, int] = {}
 
-    def await_restarted(self) -> None:
+    def await_restarted(self, k: int) -> None:
         """
         Wait for the restarted node of a lost module to match, once per node instance.
 
         A node restarted for a lost module announces itself before its discovery is complete.
         Lockstep time runs at the modules' pace, so the arm waits for it (up to
         ``startup_timeout_s``) instead of running on with the timeout policy's torque for the
-        wall time its matching takes. Then the node answers within the two reference chunks
-        that follow, and rejoins.
+        wall time its matching takes. Once it has matched, its reference starts again at step
+        k+1, as an episode of its own (:meth:`ReferenceChunks.restart`), and step k+1 waits
+        for its command: its controller starts afresh at the step its commands are applied
+        from. A controller that had run on states whose commands the plant did not apply (the
+        node's readers can match before it is heard) would have integrated its error open
+        loop and wound up.
         """
         sim = self.sim
         mods = sim.modules
@@ -131,11 +161,42 @@ class Lockstep(Stepper):
                 lambda: all(self.restart_matched(nm) or nm not in mods.present() for nm in fresh),
                 min(end, time.monotonic() + 0.25),
             )
-        if not matched:
+        present = mods.present()
+        late = []
+        for nm in fresh:
+            if nm not in present or nm not in mods.lost:
+                continue
+            if not self.restart_matched(nm):
+                late.append(nm)
+                continue
+            sim.restart_reference(sim.names.index(nm), k + 1 - sim.episodes.k0)
+            self.rejoin_at[nm] = k + 1
+        if late:
             sim.get_logger().warning(
-                f"restarted module(s) {', '.join(fresh)} not matched within {timeout:g} s "
+                f"restarted module(s) {', '.join(late)} not matched within {timeout:g} s "
                 "(startup_timeout_s): the arm runs on without them"
             )
+
+    def await_first_answer(self, awaited: list[int], k_ns: int) -> float:
+        """
+        Wait for step k's commands of ``awaited``, among them a restarted node's first one.
+
+        Up to ``startup_timeout_s``, in slices (a signal still stops the run): however well
+        the node announced its matching, a reliable reader that matched a long-running writer
+        got its first samples 1-12 s late here (Fast DDS). Return the timeout (s).
+        """
+        sim = self.sim
+        stamps = sim.cmd_stamp
+        timeout = float(sim.p["startup_timeout_s"])
+        end = time.monotonic() + timeout
+        done = False
+        while not done and time.monotonic() < end:
+            done = sim.spin_until(
+                lambda: all(stamps[i] == k_ns for i in awaited),
+                min(end, time.monotonic() + 0.25),
+                step=True,
+            )
+        return timeout
 
     def run(self, k: int, steps: int):
         """
@@ -163,10 +224,19 @@ class Lockstep(Stepper):
             k_ns = k * period_ns
             t = k * core.h
             if lost:
-                self.await_restarted()
+                self.await_restarted(k)
             present = sim.modules.present()
-            awaited = [i for i in range(n) if names[i] not in lost and names[i] in present]
-            if len(awaited) == n:
+            awaited = [
+                i
+                for i in range(n)
+                if names[i] in present
+                and (names[i] not in lost or self.rejoin_at.get(names[i], k + 1) <= k)
+            ]
+            rejoining = [i for i in awaited if names[i] in lost]
+            wait_s = timeout
+            if rejoining:
+                wait_s = self.await_first_answer(awaited, k_ns)
+            elif len(awaited) == n:
                 sim.spin_until(
                     lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout, step=True
                 )
@@ -178,18 +248,26 @@ class Lockstep(Stepper):
                 )
             got = [s == k_ns for s in stamps]
             late = [i for i in awaited if not got[i]]
+            for i in rejoining:
+                del self.rejoin_at[names[i]]
+                if not got[i]:
+                    sim.get_logger().warning(
+                        f"restarted module {names[i]} did not answer step k={k} within "
+                        f"{wait_s:g} s (startup_timeout_s): it rejoins once it has caught up"
+                    )
             if late:
                 sim.episodes.events.append(
                     PlantEvent(
                         t,
                         "lockstep_timeout",
                         ",".join(names[i] for i in late),
-                        f"no command within {timeout:g} s; policy {policy}",
+                        f"no command within {wait_s:g} s; policy {policy}",
                     )
                 )
                 for i in late:
-                    self.lose(i, t, f"no command for step k={k} within {timeout:g} s")
-            if len(awaited) != n:
+                    if names[i] not in lost:
+                        self.lose(i, t, f"no command for step k={k} within {wait_s:g} s")
+            if lost:
                 for i in range(n):
                     if names[i] in lost:
                         # a lost module's command counts only once it has rejoined
