@@ -172,8 +172,10 @@ def test_lockstep_waits_once_for_a_restarted_node_to_report_every_endpoint_match
 ])
 def test_a_restarted_node_is_waited_for_until_the_recorder_has_matched_it_too(reports):
     """
-    The recorder's command reader must have matched the new node's writer: a count above the
-    lowest since the loss (the killed node's writer is counted until its lease runs out).
+    Wait for the restarted node until the recorder's command reader has matched it too.
+
+    A count above the lowest since the watch (the killed node's writer is counted until its
+    lease runs out).
     """
     from reconfig_insmc.ros.sim_stepping import Lockstep
 
@@ -474,9 +476,10 @@ def test_a_node_whose_reference_started_again_at_its_rejoin_is_not_restarted_aga
 
 class _LockstepSim:
     """
-    A lockstep simulator for ``Lockstep.run``: joint2 was lost before step 0, its restarted
-    node has announced itself with every endpoint matched, and answers the states from
-    ``first`` on.
+    A lockstep simulator for ``Lockstep.run``, with joint2 lost before step 0.
+
+    Its restarted node has announced itself with every endpoint matched, and answers the
+    states from ``first`` on.
 
     ``spin_until`` delivers, for the state last published, joint1's command and (if it
     answers that step) joint2's; the plant records the torques it is given.
@@ -589,10 +592,26 @@ def test_a_matched_restarted_node_is_waited_for_from_the_next_step_and_rejoins_t
     assert not sim.recorder_matching.matched_anew("/joint2/command")
 
 
+def test_a_restarted_node_that_rejoins_before_the_step_it_is_awaited_at_is_not_restarted_twice():
+    """
+    A node that has caught up rejoins at once, and is not restarted a second time.
+
+    Its reference, restarted for the next step, is not restarted again (the chunks would
+    repeat their samples), nor is the next step a wait for its first answer.
+    """
+    sim = _LockstepSim(4)
+    ls = _lockstep(sim)
+    ls.run(0, sim.steps)
+    assert sim.resent == [(1, 5)] and ls.rejoin_at == {}
+    assert [u[1] for u in sim.applied] == [0.5] * 4 + [2.0 + k for k in range(4, sim.steps)]
+    assert [(e.kind, round(e.t * 1e3)) for e in sim.episodes.events] == [("module_rejoined", 4)]
+
+
 def test_a_matched_restarted_node_that_misses_its_first_step_rejoins_once_caught_up():
     """
-    It is waited for up to startup_timeout_s, then it is not lost a second time: a timeout
-    event and a warning, and the caught-up rule.
+    Wait up to startup_timeout_s for its first answer, then go on without losing it again.
+
+    A timeout event and a warning, then the caught-up rule.
     """
     import time
 

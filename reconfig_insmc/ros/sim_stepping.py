@@ -57,10 +57,10 @@ class Stepper:
         still working through the states it got while it started (the run went on without
         it) rejoins once it has caught up, not while the next step's wait would time out.
 
-        Unless its reference started again at this very step (a restarted node awaited in
-        lockstep, :meth:`Lockstep.await_restarted`), its reference starts again at the next
-        step: its node computed states whose commands the plant did not apply, and its
-        controller, which integrated them open loop, starts afresh.
+        Unless its reference started again at this step or starts at the next (a restarted
+        node awaited in lockstep, :meth:`Lockstep.await_restarted`), its reference starts
+        again at the next step: its node computed states whose commands the plant did not
+        apply, and its controller, which integrated them open loop, starts afresh.
         """
         sim = self.sim
         name = sim.names[i]
@@ -75,7 +75,7 @@ class Stepper:
             sim.modules.running[name] = sim.modules.instance(name)
             sim.recorder_matching.watch(sim.command_topic(name))
             j = k_ns // sim.core.period_ns - sim.episodes.k0
-            if sim.chunks.first.get(i) != j:
+            if sim.chunks.first.get(i, -1) < j:
                 sim.restart_reference(i, j + 1)
             sim.episodes.events.append(
                 PlantEvent(
@@ -272,6 +272,8 @@ class Lockstep(Stepper):
                     if names[i] in lost:
                         # a lost module's command counts only once it has rejoined
                         got[i] = i not in late and self.rejoin_check(i, k_ns, t)
+                for nm in [nm for nm in self.rejoin_at if nm not in lost]:
+                    del self.rejoin_at[nm]  # it rejoined before the step it was awaited at
             u = [sim.cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
             last_u = u
             try:
