@@ -126,7 +126,7 @@ class _RestartSim:
     def command_topic(self, name):
         return f"/{name}/command"
 
-    def spin_until(self, done, deadline, clock=None):
+    def spin_until(self, done, deadline, clock=None, step=False):
         while not done():
             if not self.pending:
                 return False

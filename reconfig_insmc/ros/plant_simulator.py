@@ -531,18 +531,20 @@ class PlantSimulator(Node):
 
     def send_chunks(self, j: int) -> None:
         """Send every module the reference chunks due before step j of the episode."""
-        start_ns = self.episodes.k0 * self.core.period_ns
         for j0, j1 in self.chunks.due(j):
             for i in range(len(self.names)):
-                self.pub_ref[i].publish(self.chunks.chunk(i, start_ns, j0, j1))
-                self.count(self._ref_topics[i])
+                self._send_chunk(i, j0, j1)
 
     def restart_reference(self, i: int, j: int) -> None:
         """Start module i's reference again at step j of the episode, and send it from there."""
-        start_ns = self.episodes.k0 * self.core.period_ns
         for j0, j1 in self.chunks.restart(i, j):
-            self.pub_ref[i].publish(self.chunks.chunk(i, start_ns, j0, j1))
-            self.count(self._ref_topics[i])
+            self._send_chunk(i, j0, j1)
+
+    def _send_chunk(self, i: int, j0: int, j1: int) -> None:
+        """Publish module i's chunk of steps j0..j1-1 of this episode, and count it."""
+        start_ns = self.episodes.k0 * self.core.period_ns
+        self.pub_ref[i].publish(self.chunks.chunk(i, start_ns, j0, j1))
+        self.count(self._ref_topics[i])
 
     def publish_outputs(self, k: int, k_ns: int, row: dict, later=None) -> None:
         """Publish step k's output topics (not read by the modules); ``later``: see Outputs."""

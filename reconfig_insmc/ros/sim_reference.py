@@ -80,7 +80,7 @@ class ReferenceChunks:
 
         For a node restarted in the middle of an episode: its chunks then say that an episode
         of its own starts at step r, so it starts its controller there, the way every module
-        does at an episode's start (docs/interfaces.md, "Reference"). The chunks returned
+        does at an episode's start (docs/interfaces.md, "Reference chunks"). The chunks returned
         (:meth:`again`) hold what has gone out from step r on.
         """
         self.first[i] = r

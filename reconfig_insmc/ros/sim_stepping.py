@@ -154,13 +154,10 @@ class Lockstep(Stepper):
             return
         self._awaited.update(mods.instance(nm) for nm in fresh)
         timeout = float(sim.p["startup_timeout_s"])
-        end = time.monotonic() + timeout
-        matched = False
-        while not matched and time.monotonic() < end:  # in slices: a signal still stops the run
-            matched = sim.spin_until(  # or taken off the arm meanwhile
-                lambda: all(self.restart_matched(nm) or nm not in mods.present() for nm in fresh),
-                min(end, time.monotonic() + 0.25),
-            )
+        self._spin_in_slices(  # or taken off the arm meanwhile
+            lambda: all(self.restart_matched(nm) or nm not in mods.present() for nm in fresh),
+            timeout,
+        )
         present = mods.present()
         late = []
         for nm in fresh:
@@ -177,26 +174,13 @@ class Lockstep(Stepper):
                 "(startup_timeout_s): the arm runs on without them"
             )
 
-    def await_first_answer(self, awaited: list[int], k_ns: int) -> float:
-        """
-        Wait for step k's commands of ``awaited``, among them a restarted node's first one.
-
-        Up to ``startup_timeout_s``, in slices (a signal still stops the run): however well
-        the node announced its matching, a reliable reader that matched a long-running writer
-        got its first samples 1-12 s late here (Fast DDS). Return the timeout (s).
-        """
-        sim = self.sim
-        stamps = sim.cmd_stamp
-        timeout = float(sim.p["startup_timeout_s"])
-        end = time.monotonic() + timeout
-        done = False
-        while not done and time.monotonic() < end:
-            done = sim.spin_until(
-                lambda: all(stamps[i] == k_ns for i in awaited),
-                min(end, time.monotonic() + 0.25),
-                step=True,
-            )
-        return timeout
+    def _spin_in_slices(self, done, timeout_s: float, step: bool = False) -> bool:
+        """Spin until ``done()`` or ``timeout_s``, in slices so a signal still stops the run."""
+        end = time.monotonic() + timeout_s
+        ok = False
+        while not ok and time.monotonic() < end:
+            ok = self.sim.spin_until(done, min(end, time.monotonic() + 0.25), step=step)
+        return ok
 
     def run(self, k: int, steps: int):
         """
@@ -235,7 +219,13 @@ class Lockstep(Stepper):
             rejoining = [i for i in awaited if names[i] in lost]
             wait_s = timeout
             if rejoining:
-                wait_s = self.await_first_answer(awaited, k_ns)
+                # a restarted node's first answer: however well it announced its matching, a
+                # reliable reader that matched a long-running writer got its first samples
+                # 1-12 s late here (Fast DDS), so it gets startup_timeout_s
+                wait_s = float(sim.p["startup_timeout_s"])
+                self._spin_in_slices(
+                    lambda: all(stamps[i] == k_ns for i in awaited), wait_s, step=True
+                )
             elif len(awaited) == n:
                 sim.spin_until(
                     lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout, step=True
