@@ -9,6 +9,7 @@ whole closed-loop runs, an overload) and check the switch between them.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -122,10 +123,29 @@ def test_compiled_steps_equal_the_python_ones(constrained):
     assert plants[0].plant_steps == plants[1].plant_steps == 300 * cfg.simulation.substeps
 
 
-@pytest.mark.parametrize("name,controller", [("a", "insmc"), ("b", "smc"), ("c3", "insmc")])
-def test_compiled_closed_loop_equals_the_python_one(name, controller, monkeypatch):
-    """simulate() with RECONFIG_INSMC_COMPILED=0 and =1: every time series bit for bit."""
-    cfg = load_arm_config(name)
+def _tilted(cfg, angle):
+    """Return cfg with the wall's normal and the path turned by ``angle`` (rad) about y."""
+    c, s = math.cos(angle), math.sin(angle)
+    return dataclasses.replace(
+        cfg,
+        constraint=dataclasses.replace(cfg.constraint, normal=(c, 0.0, s)),
+        task=dataclasses.replace(cfg.task, direction=(-s, 0.0, c)),
+    )
+
+
+@pytest.mark.parametrize(
+    "name,controller,tilt", [("a", "insmc", 0.0), ("b", "smc", 0.0), ("c3", "insmc", 0.0),
+                             ("a", "smc", 0.1)]
+)
+def test_compiled_closed_loop_equals_the_python_one(name, controller, tilt, monkeypatch):
+    """
+    simulate() with RECONFIG_INSMC_COMPILED=0 and =1: every time series bit for bit.
+
+    The shipped walls are normal to a coordinate axis, which the compiled RK4 evaluates inline;
+    a tilted wall takes its general path (``Plant._dynamics``).
+    """
+    cfg = load_arm_config(name) if not tilt else _tilted(load_arm_config(name), tilt)
+    assert (Plant(cfg)._axis is None) == bool(tilt)
     out = {}
     for flag in ("0", "1"):
         monkeypatch.setenv("RECONFIG_INSMC_COMPILED", flag)

@@ -109,6 +109,27 @@ class PlantSample:
     tau_applied: list  # motor torques applied, after the limits (N m)
 
 
+class WallCache:
+    """``wall(t)`` = (d, d', d'') of the constraint (m, m/s, m/s^2), the last two times kept."""
+
+    def __init__(self, wall):
+        self.wall = wall
+        self.t = [math.nan, math.nan]
+        self.v = [(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)]
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        """Return d(t), d'(t), d''(t); RK4 asks for the same time twice in a row."""
+        wt, wv = self.t, self.v
+        if t == wt[0]:
+            return wv[0]
+        if t == wt[1]:
+            return wv[1]
+        w = self.wall(t)
+        wt[1], wv[1] = wt[0], wv[0]
+        wt[0], wv[0] = t, w
+        return w
+
+
 class Plant:
     """Integrates the arm of ``cfg``. ``constrained=False`` drops the end-effector constraint."""
 
@@ -162,21 +183,22 @@ class Plant:
         self._n3 = [float(c) for c in self.normal]
         self._drift = np.zeros(1)
         self._bb = self.beta * self.beta
-        self._wall = cfg.constraint.wall
-        self._wall_t = [math.nan, math.nan]
-        self._wall_v = [(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)]
+        self._wall_at = WallCache(cfg.constraint.wall)
         # the compiled path (plant_kernel): per-module constants and drive states in arrays,
         # the RK4 stage state and derivatives in buffers
         self.compiled = compiled_default() if compiled is None else bool(compiled)
         if self.compiled and kernel() is None:
             raise RuntimeError("compiled=True needs numba (requirements.txt)")
         if self.compiled:
-            self._kernel = kernel()
-            self._idx, self._par, self._drv = self._kernel.pack(self._mods, self.fr)
-            self._kernel.warm_up(self._idx, self._par, self._drv, self.nq)
-            self._xs = np.zeros(2 * self.nq)
-            self._kk = np.zeros((3, 2 * self.nq))
-            self._gen = np.zeros(self.nq)
+            kn = self._kernel = kernel()
+            self._idx, self._par, self._drv = kn.pack(self._mods, self.fr)
+            kn.warm_up(self._idx, self._par, self._drv, self.nq)
+            self._w = kn.work_array(self.nq)
+            self._xs = self._w[kn.XS]  # views of the work array: the stage state and the
+            self._gen = self._w[kn.GEN, :self.nq]  # generalized forces there
+            self._axis_dynamics = (
+                self._axis_dynamics_closure() if constrained and self._axis is not None else None
+            )
 
     # ------------------------------------------------------------------ state
     def set_state(self, q_link, dq_link, theta_m, dtheta_m) -> None:
@@ -239,14 +261,10 @@ class Plant:
 
     def _compiled_forces(self, x: np.ndarray, tau_motor) -> None:
         """:meth:`_generalized_forces` compiled: into ``self._gen``, the state x into _xs."""
-        self._stage(x, 0, 0.0, self._zeros, np.array(tau_motor, dtype=float))
-
-    def _stage(self, x: np.ndarray, s: int, c: float, a: np.ndarray, tau: np.ndarray) -> None:
-        """RK4 stage s from x (plant_kernel.stage): its state in _xs, its forces in _gen."""
-        code, dtheta = self._kernel.stage(
-            x, self._kk, s, c, a, self._xs, self.nq, tau, self._idx, self._par, self._drv,
-            self._gen,
-        )
+        kn, w = self._kernel, self._w
+        w[kn.X] = x
+        w[kn.TAU, :self.n] = tau_motor
+        code, dtheta = kn.stage(w, 0, 0.0, self._zeros, self.nq, self._idx, self._par, self._drv)
         if code:
             self._overload(code, dtheta)
 
@@ -285,18 +303,6 @@ class Plant:
             gen[ri] = tau_motor[i] - fric(theta, vl[ri] / gam) - tau * (inv_gam - dek)
             i += 1
         return gen
-
-    def _wall_at(self, t: float) -> tuple[float, float, float]:
-        """Return d(t), d'(t), d''(t) of the wall; the last two times are kept (RK4 repeats)."""
-        wt = self._wall_t
-        if t == wt[0]:
-            return self._wall_v[0]
-        if t == wt[1]:
-            return self._wall_v[1]
-        w = self._wall(t)
-        wt[1], self._wall_v[1] = wt[0], self._wall_v[0]
-        wt[0], self._wall_v[0] = t, w
-        return w
 
     def _evaluate(self, t: float, q: np.ndarray, v: np.ndarray, tau_motor, report: bool) -> tuple:
         """
@@ -479,35 +485,68 @@ class Plant:
         h = (t1 - t0) / n
         hh = 0.5 * h
         h6 = h / 6.0
-        x = self.x
-        nq = self.nq
-        xs = self._xs
-        q, v = xs[:nq], xs[nq:]  # views of the stage state
-        tm = np.array(tau, dtype=float)
-        dyn, finish, stage = self._dynamics, self._kernel.finish, self._kernel.stage
-        kk, zeros, gen, idx, par, drv = self._kk, self._zeros, self._gen, self._idx, self._par, \
-            self._drv
+        kn, w, nq, data, constrained = self._kernel, self._w, self.nq, self.data, self.constrained
+        stage, finish, idx, par, drv = kn.stage, kn.finish, self._idx, self._par, self._drv
+        dynamics = self._axis_dynamics or self._general_dynamics
+        w[kn.X] = self.x
+        w[kn.TAU, :self.n] = tau
         first = None
         for j in range(n):
             t = t0 + j * h
             self.t = t
-            code, dth = stage(x, kk, 0, 0.0, zeros, xs, nq, tm, idx, par, drv, gen)
+            code, dth = stage(w, 0, 0.0, self._zeros, nq, idx, par, drv)
             if code:
                 self._overload(code, dth)
-            a, lam, taus, p, phi, dphi = dyn(t, q, v, gen, first is None)
+            a, p, phi, dphi = dynamics(t, first is None)
             if first is None:
-                first = (lam, taus, p, phi, dphi)
+                lam = float(data.lambda_c[0]) if constrained else 0.0
+                first = (lam, drv[:, 0].tolist(), None if p is None else p.copy(), phi, dphi)
             for s, c in ((1, hh), (2, hh), (3, h)):  # stage s starts at t + c
-                code, dth = stage(x, kk, s, c, a, xs, nq, tm, idx, par, drv, gen)
+                code, dth = stage(w, s, c, a, nq, idx, par, drv)
                 if code:
                     self._overload(code, dth)
-                a = dyn(t + c, q, v, gen, False)[0]
-            out = np.empty(2 * nq)
-            finish(x, kk, a, xs, nq, h6, out)
-            x = out
+                a = dynamics(t + c, False)[0]
+            finish(w, a, nq, h6)
             self.plant_steps += 1
-        self._accept(x, t1)
+        self._accept(w[kn.X].copy(), t1)
         return first
+
+    def _general_dynamics(self, t: float, report: bool) -> tuple:
+        """:meth:`_dynamics` at the stage state and forces: (a, p_ee, phi, phi')."""
+        a, _, _, p, phi, dphi = self._dynamics(t, self._xs[:self.nq], self._xs[self.nq:],
+                                               self._gen, report)
+        return a, p, phi, dphi
+
+    def _axis_dynamics_closure(self):
+        """
+        Return ``dynamics(t, report)`` at the stage state for a wall normal to a coordinate axis.
+
+        :meth:`_dynamics`'s operations for that case, with Pinocchio's functions, the work
+        array's views and the constants bound once, not looked up in each of the 8 evaluations
+        of a period; (a, p_ee, phi, phi') at every call. It holds no reference to the plant,
+        so a plant is freed when its last reference goes, without the cyclic collector.
+        """
+        all_terms, frame_jacobian, placement, classical, fd = (
+            pin.computeAllTerms, pin.getFrameJacobian, pin.updateFramePlacement,
+            pin.getFrameClassicalAcceleration, pin.forwardDynamics,
+        )
+        model, data, ee, k, nq = self.model, self.data, self.arm.ee_frame, self._axis, self.nq
+        q, v, gen = self._xs[:nq], self._xs[nq:], self._gen  # views of the work array
+        wall_at, rhs, alpha, bb = self._wall_at, self._drift, self.alpha, self._bb
+
+        def dynamics(t: float, report: bool) -> tuple:
+            all_terms(model, data, q, v)
+            J = frame_jacobian(model, data, ee, WORLD)
+            p = placement(model, data, ee).translation
+            drift = classical(model, data, ee, WORLD).linear
+            d, dd, ddd = wall_at(t)
+            Jn = J[k:k + 1]
+            phi = float(p[k]) - d
+            dphi = float(Jn[0].dot(v)) - dd
+            rhs[0] = float(drift[k]) - (ddd - 2.0 * alpha * dphi - bb * phi)
+            return fd(model, data, gen, Jn, rhs), p, phi, dphi
+
+        return dynamics
 
     def _accept(self, x: np.ndarray, t1: float) -> None:
         """Take the integrated state x at t1 (s); raise SimulationAborted if it is not finite."""

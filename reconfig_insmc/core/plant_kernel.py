@@ -14,7 +14,12 @@ Layout of the arrays (one row per module):
 * ``par``: gamma, 1/gamma, kinematic-error amplitude and phase; friction b_f, f_c, f_s, f_tau,
   f_theta, cycles, v_s; drive cf, k, a, wg, wg_slope, cfk, limit (:data:`NPAR` columns);
 * ``drv``: the drive's last root tau, its torsion, and the inverse's first two derivatives
-  (the warm start of :class:`TrueDrive`).
+  (the warm start of :class:`TrueDrive`);
+* ``w``, the work array of one RK4 step (:data:`WORK_ROWS` rows of 2 nq): row :data:`X` the
+  step's start state, rows :data:`K1` to K1 + 2 the first three stage derivatives, :data:`XS`
+  the stage state, :data:`GEN` the generalized forces (first nq), :data:`TAU` the motor
+  torques (first n). One array instead of seven: numba unboxes each array argument of a call
+  from Python, about 0.07 us apiece, and the plant calls :func:`stage` 8 times a period.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ NPAR = 18
 GAM, INV_GAM, KA, KPH = 0, 1, 2, 3
 B, FC, FS, FT, FTH, CYC, VS = 4, 5, 6, 7, 8, 9, 10
 CF, K, A, WG, WGS, CFK, LIM = 11, 12, 13, 14, 15, 16, 17
+X, K1, XS, GEN, TAU = 0, 1, 4, 5, 6  # rows of the work array w
+WORK_ROWS = 7
 
 
 @njit(cache=True)
@@ -138,36 +145,42 @@ def forces(xs, nq, tau_motor, idx, par, drv, gen):
 
 
 @njit(cache=True)
-def stage(x, kk, s, c, a, xs, nq, tau_motor, idx, par, drv, gen):
+def stage(w, s, c, a, nq, idx, par, drv):
     """
-    Form RK4 stage s in ``xs`` and compute the forces there (:func:`forces`).
+    Form RK4 stage s in ``w[XS]`` and compute the forces there into ``w[GEN]`` (:func:`forces`).
 
-    For s = 1..3, k_s = (v of xs, a) goes into ``kk[s-1]`` and xs = x + c k_s; for s = 0,
-    xs = x.
+    For s = 1..3, k_s = (v of the stage state, a) goes into ``w[K1 + s - 1]`` and the stage
+    state becomes x + c k_s; for s = 0, it is x = ``w[X]``.
 
     Returns what :func:`forces` returns.
     """
+    x, xs = w[X], w[XS]
     m = x.shape[0]
     if s == 0:
         for i in range(m):
             xs[i] = x[i]
-        return forces(xs, nq, tau_motor, idx, par, drv, gen)
-    ks = kk[s - 1]
+        return forces(xs, nq, w[TAU], idx, par, drv, w[GEN])
+    ks = w[K1 + s - 1]
     for i in range(nq):
         ks[i] = xs[nq + i]
         ks[nq + i] = a[i]
     for i in range(m):
         xs[i] = x[i] + c * ks[i]
-    return forces(xs, nq, tau_motor, idx, par, drv, gen)
+    return forces(xs, nq, w[TAU], idx, par, drv, w[GEN])
 
 
 @njit(cache=True)
-def finish(x, kk, a, xs, nq, h6, out):
-    """Finish the RK4 step: k_4 = (v of xs, a), out = x + h6 (k1 + 2 (k2 + k3) + k4)."""
-    k1, k2, k3 = kk[0], kk[1], kk[2]
+def finish(w, a, nq, h6):
+    """Finish the RK4 step in place: k_4 = (v of w[XS], a), x += h6 (k1 + 2 (k2 + k3) + k4)."""
+    x, xs, k1, k2, k3 = w[X], w[XS], w[K1], w[K1 + 1], w[K1 + 2]
     for i in range(x.shape[0]):
         k4 = xs[i + nq] if i < nq else a[i - nq]
-        out[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4)
+        x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4)
+
+
+def work_array(nq: int) -> np.ndarray:
+    """Return a zeroed work array of one RK4 step for nq coordinates (the layout above)."""
+    return np.zeros((WORK_ROWS, 2 * nq))
 
 
 def pack(mods: list, frictions: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,11 +213,8 @@ def warm_up(idx: np.ndarray, par: np.ndarray, drv: np.ndarray, nq: int) -> None:
     numba loads (or compiles) a function at its first call, 0.2-0.5 s even from its on-disk
     cache: at the plant's construction, not in the first step of a run.
     """
-    m = 2 * nq
-    x, xs, a, gen, out = np.zeros(m), np.zeros(m), np.zeros(nq), np.zeros(nq), np.zeros(m)
-    kk = np.zeros((3, m))
-    tau = np.zeros(idx.shape[0])
+    w, a = work_array(nq), np.zeros(nq)
     d = drv.copy()
     for s in range(4):
-        stage(x, kk, s, 0.0, a, xs, nq, tau, idx, par, d, gen)
-    finish(x, kk, a, xs, nq, 0.0, out)
+        stage(w, s, 0.0, a, nq, idx, par, d)
+    finish(w, a, nq, 0.0)

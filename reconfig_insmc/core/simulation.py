@@ -11,6 +11,7 @@ the two can be compared number for number:
 
 from __future__ import annotations
 
+import gc
 import json
 import time
 from dataclasses import dataclass, field
@@ -308,6 +309,10 @@ def simulate(
 
     Returns (time series arrays, events, counters). The run stops early, with a named event, on
     a harmonic-drive overload or a non-finite state.
+
+    Python's cyclic garbage collector is off during the loop, which makes no reference cycles
+    (``test_simulation.py``): its full passes walk every object of the process (1e5 of them
+    once numba and Pinocchio are imported) and took 60-100 ms, about every other 10 s run.
     """
     duration = cfg.simulation.duration if duration is None else duration
     loop = ClosedLoop(cfg, kind, share_reference=True)
@@ -315,16 +320,22 @@ def simulate(
     rec = Recorder(cfg.n, steps)
     t_wall = time.perf_counter()
     aborted = None
-    for k in range(steps):
-        t, meas, refs = loop.observe(k)
-        u = [c.step(m, r, t) for c, m, r in zip(loop.controllers, meas, refs)]
-        try:
-            rec.add(**loop.apply(k, u, meas))
-        except SimulationAborted as exc:
-            aborted = exc.event
-            break
-        if progress is not None and k % 250 == 0:
-            progress(t, duration)
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        for k in range(steps):
+            t, meas, refs = loop.observe(k)
+            u = [c.step(m, r, t) for c, m, r in zip(loop.controllers, meas, refs)]
+            try:
+                rec.add(**loop.apply(k, u, meas))
+            except SimulationAborted as exc:
+                aborted = exc.event
+                break
+            if progress is not None and k % 250 == 0:
+                progress(t, duration)
+    finally:
+        if collecting:
+            gc.enable()
     wall = time.perf_counter() - t_wall
     counters = {
         "control_steps": rec.k,

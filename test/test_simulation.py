@@ -1,0 +1,59 @@
+"""
+The in-process loop and Python's garbage collector.
+
+``simulate`` switches the cyclic collector off during its loop. That is only safe if the loop
+makes no reference cycles (else memory would grow with the run), and it must hand the
+collector back as it found it, also when the loop raises.
+"""
+
+from __future__ import annotations
+
+import gc
+
+import pytest
+
+from reconfig_insmc.core.config import load_arm_config
+from reconfig_insmc.core.simulation import clear_shared_tracks, simulate
+
+
+@pytest.fixture
+def collector_restored():
+    """Leave the collector on after the test, whatever the test did."""
+    yield
+    gc.enable()
+
+
+@pytest.mark.parametrize("name,controller", [("a", "insmc"), ("a", "smc"), ("b", "insmc")])
+def test_the_closed_loop_makes_no_reference_cycles(name, controller, collector_restored):
+    """
+    With the collector off, a 1 s run leaves nothing for it: no unreachable cycle at all.
+
+    A cycle made in every step would leave at least 1000; the first run in a process (numba
+    loading its functions) is not counted.
+    """
+    cfg = load_arm_config(name)
+    simulate(cfg, controller, 0.01)
+    clear_shared_tracks()  # the run computes its references too, as a single run does
+    gc.collect()
+    gc.disable()
+    arrays, events, counters = simulate(cfg, controller, 1.0)
+    assert counters["control_steps"] == 1000 and counters["aborted"] is None
+    assert gc.collect() == 0
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_simulate_turns_the_collector_off_in_its_loop_and_back(enabled, collector_restored):
+    """Off in the loop (seen from its progress callback); as it was after, also on an error."""
+    cfg = load_arm_config("a")
+    (gc.enable if enabled else gc.disable)()
+    seen = []
+    simulate(cfg, "insmc", 0.6, progress=lambda t, d: seen.append(gc.isenabled()))
+    assert seen == [False, False, False]  # steps 0, 250 and 500
+    assert gc.isenabled() == enabled
+
+    def fail(t, d):
+        raise RuntimeError("progress failed")
+
+    with pytest.raises(RuntimeError, match="progress failed"):
+        simulate(cfg, "insmc", 0.1, progress=fail)
+    assert gc.isenabled() == enabled
