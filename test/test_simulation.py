@@ -1,5 +1,5 @@
 """
-The in-process loop and Python's garbage collector.
+The in-process loop: Python's garbage collector, and the recorder of its time series.
 
 ``simulate`` switches the cyclic collector off during its loop. That is only safe if the loop
 makes no reference cycles (else memory would grow with the run), and it must hand the
@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import gc
 
+import numpy as np
 import pytest
 
 from reconfig_insmc.core.config import load_arm_config
-from reconfig_insmc.core.simulation import clear_shared_tracks, simulate
+from reconfig_insmc.core.simulation import clear_shared_tracks, Recorder, SERIES, simulate
 
 
 @pytest.fixture
@@ -57,3 +58,34 @@ def test_simulate_turns_the_collector_off_in_its_loop_and_back(enabled, collecto
     with pytest.raises(RuntimeError, match="progress failed"):
         simulate(cfg, "insmc", 0.1, progress=fail)
     assert gc.isenabled() == enabled
+
+
+def test_the_recorder_gives_the_stacked_rows():
+    """
+    Rows as ``apply`` gives them (floats, lists, arrays): the arrays equal the rows stacked.
+
+    Seven rows in a table of ten (a run that aborted): seven rows come back, each series in
+    its shape of :data:`SERIES`.
+    """
+    n, rng = 3, np.random.default_rng(2)
+    rows = []
+    for k in range(7):
+        row = {}
+        for key, shape in SERIES.items():
+            shape = tuple(n if d == "n" else d for d in shape)
+            if not shape:
+                row[key] = float(rng.normal())
+            elif k % 2:
+                row[key] = rng.normal(size=shape)
+            else:
+                row[key] = rng.normal(size=shape).tolist()
+        rows.append(row)
+    rec = Recorder(n, 10)
+    for row in rows:
+        rec.add(**row)
+    out = rec.arrays()
+    assert set(out) == set(SERIES) and rec.k == 7
+    for key in SERIES:
+        expected = np.array([row[key] for row in rows], dtype=float)
+        assert out[key].shape == expected.shape and out[key].dtype == np.float64
+        assert np.array_equal(out[key], expected), key

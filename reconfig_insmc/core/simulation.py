@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -64,34 +64,49 @@ SERIES = {  # the recorded time series and the shape of one row (n: one value pe
 }
 
 
-@dataclass
 class Recorder:
     """
-    Time series of a run: rows are kept as they come, and stacked once by :meth:`arrays`.
+    Time series of a run, a row a step, in one preallocated float64 table.
 
-    The arrays have shape (steps, n), (steps, 3) or (steps,) (:data:`SERIES`).
+    :meth:`add` flattens a step's row into the table; :meth:`arrays` cuts the table into the
+    arrays of :data:`SERIES`, of shape (steps, n), (steps, 3) or (steps,). The same numbers as
+    stacking the rows at the end, which took about 0.1 s after a 10 s run: ten thousand small
+    Python lists, scattered over the heap, for each of the 15 series.
     """
 
-    n: int
-    steps: int
-    data: dict = field(default_factory=dict)
-    k: int = 0
-
-    def __post_init__(self):
-        self.data = {key: [] for key in SERIES}
+    def __init__(self, n: int, steps: int):
+        self.n, self.steps, self.k = n, steps, 0
+        self._layout = []  # (key, first column, shape of one row)
+        col = 0
+        for key, shape in SERIES.items():
+            shape = tuple(n if d == "n" else d for d in shape)
+            self._layout.append((key, col, shape))
+            col += math.prod(shape)
+        self._scalar = [(key, not shape) for key, _, shape in self._layout]
+        self._table = np.empty((steps, col))
 
     def add(self, **row) -> None:
-        data = self.data
-        for key, val in row.items():
-            data[key].append(val)
+        """Append one step's row: a value per key of :data:`SERIES` (a float or a sequence)."""
+        flat: list = []
+        append, extend = flat.append, flat.extend
+        for key, scalar in self._scalar:
+            v = row[key]
+            if scalar:
+                append(v)
+            elif type(v) is np.ndarray:
+                extend(v.tolist())  # floats, not one numpy scalar per element
+            else:
+                extend(v)
+        self._table[self.k] = flat
         self.k += 1
 
     def arrays(self) -> dict:
+        """Return {key: array} of the rows added so far."""
+        k = self.k
         out = {}
-        for key, shape in SERIES.items():
-            shape = tuple(self.n if s == "n" else s for s in shape)
-            rows = self.data[key]
-            out[key] = np.array(rows, dtype=float).reshape((len(rows),) + shape)
+        for key, col, shape in self._layout:
+            width = math.prod(shape)
+            out[key] = self._table[:k, col:col + width].reshape((k,) + shape).copy()
         return out
 
 
