@@ -77,7 +77,7 @@ class SMCGains:
     gain_nm: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ModuleMeasurement:
     """
     One module's encoders.
@@ -92,7 +92,7 @@ class ModuleMeasurement:
     dtheta_m: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class JointReference:
     """The module's own reference y_r (rad), dy_r/dt (rad/s), d2y_r/dt2 (rad/s^2)."""
 
