@@ -87,6 +87,11 @@ def test_one_process_realtime_run_applies_the_commands(tmp_path):
     assert m["steps"] == 500 and ros["state"] == "finished"
     for key in ("latency_p50_us", "latency_p99_us", "missed_deadlines", "overruns"):
         assert isinstance(ros[key], (int, float)) and math.isfinite(ros[key]), (key, ros)
+    # the rate counts the stepping: not the 50 ms lead-in nor the >= 20 ms drain at the end
+    off = ros["off_schedule_wall_time_s"]
+    assert 0.07 <= off < ros["wall_time_s"], ros
+    stepping = ros["wall_time_s"] - ros["pause_wall_time_s"] - off
+    assert ros["steps_per_s"] == pytest.approx(500 / stepping, rel=1e-9), ros
     arrays, _, _ = arrays_from_mcap(tmp_path / "run.mcap")
     u = arrays["u"]
     assert u.shape == (500, 2) and (u != 0).any(axis=0).all()  # both modules' torques applied

@@ -265,7 +265,13 @@ class _StepSim:
         self.cmd_wall[:] = [time.perf_counter()] * 2
 
     def spin_until(self, done, deadline, clock=None, step=False):
-        return done()
+        import time
+
+        clock = clock or time.monotonic
+        while not done():  # nothing arrives here: wait out the deadline, as the node would
+            if clock() >= deadline:
+                return False
+        return True
 
     def publish_outputs(self, *a, **kw):
         pass
@@ -666,3 +672,30 @@ def test_a_node_restarted_before_its_old_one_is_found_lost_is_still_a_restart():
     Lockstep(sim).lose(1, 0.5, "no command")
     assert sim.modules.lost == {"joint2": "old"} and sim.modules.restarted("joint2")
     assert sim.modules.answering("joint1") == "old1"
+
+
+def test_realtime_rate_counts_the_stepping_not_the_lead_in_and_the_drain():
+    """
+    ``off_schedule_wall_time_s``: the 50 ms before the first tick and the wait after the last.
+
+    The fake simulator answers every state at once, so a run of 300 steps that keeps every
+    tick steps from its first tick to the end of its last step, 299 periods and the last
+    step's own work. The drain waits 20 ms for nothing. A loaded machine can make a step start
+    more than a period late (an overrun): the run then takes longer, and that time is stepping.
+    """
+    import time
+
+    from reconfig_insmc.ros.sim_stepping import LEAD_IN_S
+
+    sim = _StepSim(0.0)
+    steps = 300
+    t0 = time.perf_counter()
+    k, reason, _, stats = Realtime(sim).run(0, steps)
+    wall = time.perf_counter() - t0
+    assert (k, reason) == (steps, "end")
+    off = stats["off_schedule_wall_time_s"]
+    assert LEAD_IN_S + 0.019 <= off < wall
+    stepping = wall - off
+    assert stepping >= (steps - 1) * 1e-3
+    if stats["overruns"] == 0:
+        assert stepping < steps * 1e-3 + 1e-3

@@ -621,7 +621,10 @@ class PlantSimulator(Node):
         result["steps_done"] = k
         result["wall_time_s"] = time.perf_counter() - t0
         result["pause_wall_time_s"] = paused
-        result["steps_per_s"] = result["steps_done"] / max(result["wall_time_s"] - paused, 1e-9)
+        # realtime: neither the lead-in before an episode's first tick nor the wait for the
+        # last commands after its last step is stepping
+        stepping = result["wall_time_s"] - paused - result.get("off_schedule_wall_time_s", 0.0)
+        result["steps_per_s"] = result["steps_done"] / max(stepping, 1e-9)
         return result
 
     def progress(self, k: int, steps: int, last: list) -> None:

@@ -310,6 +310,7 @@ class Realtime(Stepper):
         self.policy = sim.p["realtime_overrun_policy"]
         self._burst: list | None = None  # [t of the first overrun, count, t of the last, late]
         self.steal = StealMeter()  # the machine's steal time while stepping
+        self.off_schedule_s = 0.0  # wall time of the runs' lead-ins and drains (s)
 
     def _overrun(self, t: float, late: float) -> None:
         b = self._burst
@@ -341,8 +342,16 @@ class Realtime(Stepper):
             self.latency_by_name.setdefault(name, []).append(now - sent)
 
     def run(self, k: int, steps: int):
-        """Run steps k.. of this episode on the wall clock until its end, a pause or an abort."""
-        start = time.perf_counter() + 0.05 - k * self.sim.core.h
+        """
+        Run steps k.. of this episode on the wall clock until its end, a pause or an abort.
+
+        The first tick is 50 ms ahead; after the last step the commands still on their way are
+        awaited (at least 20 ms). Neither is stepping: both go into ``off_schedule_s``, which
+        the achieved rate leaves out (with them, a run that kept every tick could report no
+        more than 0.993 kHz; the floor of 10 s runs gave 0.989-0.990 kHz).
+        """
+        start = time.perf_counter() + LEAD_IN_S - k * self.sim.core.h
+        self.off_schedule_s += LEAD_IN_S
         gc_was_enabled = gc.isenabled()
         gc.disable()  # the collector runs in the time to spare before a tick (_collect)
         try:
@@ -474,12 +483,14 @@ class Realtime(Stepper):
         self._end_burst()
         sim.episodes.flush()
         # late commands of the last steps are still messages of the run: wait for the last one
+        drain = time.perf_counter()
         last_ns = (k - 1) * core.period_ns
         live = [i for i in range(n) if names[i] not in lost]
         sim.spin_until(
             lambda: all(sim.cmd_stamp[i] >= last_ns for i in live), time.monotonic() + 2.0
         )
         sim.spin_until(lambda: False, time.monotonic() + 0.02)
+        self.off_schedule_s += max(0.0, time.perf_counter() - drain)
         return k, reason or "end", None
 
     def stats(self) -> dict:
@@ -489,6 +500,7 @@ class Realtime(Stepper):
         for name, lat in self.latency_by_name.items():
             out.update(latency_stats(f"{name}.", lat, self.missed.get(name, 0)))
         out["overruns"] = self.overruns
+        out["off_schedule_wall_time_s"] = self.off_schedule_s
         if self.steal.pct is not None:  # the CPU time the hypervisor took from this machine
             out["cpu_steal_pct"] = self.steal.pct
         return out
@@ -502,6 +514,8 @@ def _collect() -> None:
 
 
 _GC_YOUNG, _GC_MIDDLE = gc.get_threshold()[:2]
+#: realtime: the first tick of an episode is this far ahead of its start (s)
+LEAD_IN_S = 0.05
 #: the spare time before a tick that a piece of deferred work needs to start (s)
 _LATER_NEEDS_S = 3e-4
 #: realtime in one process: steps without spare time after which the callbacks left for
