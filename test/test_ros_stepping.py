@@ -598,19 +598,22 @@ def test_a_matched_restarted_node_is_waited_for_from_the_next_step_and_rejoins_t
     assert not sim.recorder_matching.matched_anew("/joint2/command")
 
 
-def test_a_restarted_node_that_rejoins_before_the_step_it_is_awaited_at_is_not_restarted_twice():
+def test_a_restarted_node_that_answers_before_the_step_it_is_awaited_at_rejoins_there():
     """
-    A node that has caught up rejoins at once, and is not restarted a second time.
+    A node that has caught up before the step it is awaited at rejoins at that step, not before.
 
-    Its reference, restarted for the next step, is not restarted again (the chunks would
-    repeat their samples), nor is the next step a wait for its first answer.
+    Its command of the step before comes from a controller that has not started again (its
+    reference starts again at the awaited step), and it may have gone out before the recorder
+    matched the node's writer: a killed-module run once applied such a command that the
+    recording did not have. So that step holds the lost module's torque, the reference is
+    restarted once, and no wait is left behind.
     """
     sim = _LockstepSim(4)
     ls = _lockstep(sim)
     ls.run(0, sim.steps)
     assert sim.resent == [(1, 5)] and ls.rejoin_at == {}
-    assert [u[1] for u in sim.applied] == [0.5] * 4 + [2.0 + k for k in range(4, sim.steps)]
-    assert [(e.kind, round(e.t * 1e3)) for e in sim.episodes.events] == [("module_rejoined", 4)]
+    assert [u[1] for u in sim.applied] == [0.5] * 5 + [2.0 + k for k in range(5, sim.steps)]
+    assert [(e.kind, round(e.t * 1e3)) for e in sim.episodes.events] == [("module_rejoined", 5)]
 
 
 def test_a_matched_restarted_node_that_misses_its_first_step_rejoins_once_caught_up():

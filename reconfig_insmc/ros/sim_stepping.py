@@ -260,8 +260,12 @@ class Lockstep(Stepper):
             if lost:
                 for i in range(n):
                     if names[i] in lost:
-                        # a lost module's command counts only once it has rejoined
-                        got[i] = i not in late and self.rejoin_check(i, k_ns, t)
+                        # a lost module's command counts only once it has rejoined, and a
+                        # restarted node awaited at a later step rejoins there, not before: its
+                        # earlier commands come from a controller that has not started again,
+                        # and may have gone out before the recorder matched its writer
+                        ahead = self.rejoin_at.get(names[i], k) > k
+                        got[i] = i not in late and not ahead and self.rejoin_check(i, k_ns, t)
                 for nm in [nm for nm in self.rejoin_at if nm not in lost]:
                     del self.rejoin_at[nm]  # it rejoined before the step it was awaited at
             u = [sim.cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
