@@ -427,7 +427,10 @@ class _RejoinSim:
             lost={"joint2": "old"}, restarted=lambda n: True, running={},
             instance=lambda n: "new",
         )
+        self.p = {"expected_recorders": 1}
         self.recorder_matching = RecorderMatching()
+        self.recorder_matching.watch("/joint2/command")
+        self.recorder_matching.update({"/joint2/command": 1})  # the new node's writer
         self.command_topic = lambda name: f"/{name}/command"
         self.episodes = types.SimpleNamespace(events=[], k0=100)
         self.chunks = types.SimpleNamespace(first={})
@@ -464,6 +467,34 @@ def test_a_restarted_node_rejoins_a_lockstep_run_once_it_has_caught_up(mode, beh
     assert [e.kind for e in sim.episodes.events] == (["module_rejoined"] if rejoins else [])
     # its controller computed steps the plant did not apply: it starts again at the next step
     assert sim.restarted_at == ([(1, k + 1 - 100)] if rejoins else [])
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_restarted_node_rejoins_only_once_the_recorder_has_matched_its_writer(mode):
+    """
+    Its command writer says it matched the recorders, but the recorder has not said so.
+
+    A reader gets nothing published before it matched the writer: until the recorder's
+    ``command`` reader has matched the new writer, the node's commands would be applied and
+    not recorded. Realtime has no pause for a restarted node, so this check is its only one.
+    """
+    from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
+
+    k = 500
+    sim = _RejoinSim(k * 10**6)
+    sim.recorder_matching.watch("/joint2/command")  # the killed node's writer still counted
+    stepper = object.__new__(Lockstep if mode == "lockstep" else Realtime)
+    stepper.sim = sim
+    stepper.command_matched = lambda name: True
+    assert stepper.rejoin_check(1, k * 10**6, k * 1e-3) is False
+    assert "joint2" in sim.modules.lost and sim.episodes.events == []
+    sim.recorder_matching.update({"/joint2/command": 2})  # now the new one too
+    assert stepper.rejoin_check(1, k * 10**6, k * 1e-3) is True
+    assert "joint2" not in sim.modules.lost
+    sim.p["expected_recorders"] = 0  # no recorder: nothing to wait for
+    sim.modules.lost["joint2"] = "old"
+    sim.recorder_matching.watch("/joint2/command")
+    assert stepper.rejoin_check(1, k * 10**6, k * 1e-3) is True
 
 
 def test_a_node_whose_reference_started_again_at_its_rejoin_is_not_restarted_again():

@@ -56,6 +56,9 @@ class Stepper:
         lockstep one at most :attr:`REJOIN_BEHIND` steps before step k, so that a new node
         still working through the states it got while it started (the run went on without
         it) rejoins once it has caught up, not while the next step's wait would time out.
+        A restarted node rejoins only once its command writer has matched us and the
+        recorders and the recorder says its reader matched that writer
+        (:meth:`recorder_matched`): else its first commands would be applied, not recorded.
 
         Unless its reference started again at this step or starts at the next (a restarted
         node awaited in lockstep, :meth:`Lockstep.await_restarted`), its reference starts
@@ -66,8 +69,8 @@ class Stepper:
         name = sim.names[i]
         s = sim.cmd_stamp[i]
         restarted = sim.modules.restarted(name)
-        if restarted and not self.command_matched(name):
-            return False  # its command writer has not matched us and the recorder yet
+        if restarted and not (self.command_matched(name) and self.recorder_matched(name)):
+            return False  # its command writer and the recorder's reader have not matched yet
         behind = self.REJOIN_BEHIND
         recent = behind is None or s >= k_ns - behind * sim.core.period_ns
         if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
@@ -96,6 +99,19 @@ class Stepper:
             sim.p["expected_recorders"]
         )
 
+    def recorder_matched(self, name: str) -> bool:
+        """
+        Tell whether the recorder's ``command`` reader of ``name`` matched a new writer.
+
+        Its count rose above its lowest since the arm began to take the module's commands from
+        the node now lost (or no recorder is expected): a reader gets nothing published before
+        it matched the writer, so a restarted node's commands count from then on.
+        """
+        sim = self.sim
+        return int(sim.p["expected_recorders"]) == 0 or sim.recorder_matching.matched_anew(
+            sim.command_topic(name)
+        )
+
     def restart_matched(self, name: str) -> bool:
         """
         Tell whether the restarted node of ``name`` and the recorders have matched each other.
@@ -107,15 +123,13 @@ class Stepper:
         commands could be lost to the recording: a reader gets nothing published before it
         matched the writer.
         """
-        sim = self.sim
-        mods = sim.modules
+        mods = self.sim.modules
         keys = ("state_publishers", "reference_publishers")
         writers = [mods.matched_count(name, key) for key in keys]
-        recorded = int(sim.p["expected_recorders"]) == 0 or sim.recorder_matching.matched_anew(
-            sim.command_topic(name)
-        )
         return (
-            self.command_matched(name) and all(c is None or c >= 1 for c in writers) and recorded
+            self.command_matched(name)
+            and all(c is None or c >= 1 for c in writers)
+            and self.recorder_matched(name)
         )
 
 
