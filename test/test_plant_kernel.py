@@ -141,8 +141,8 @@ def test_compiled_closed_loop_equals_the_python_one(name, controller, tilt, monk
     """
     simulate() with RECONFIG_INSMC_COMPILED=0 and =1: every time series bit for bit.
 
-    The shipped walls are normal to a coordinate axis, which the compiled RK4 evaluates inline;
-    a tilted wall takes its general path (``Plant._dynamics``).
+    The shipped walls are normal to a coordinate axis (one row of the frame Jacobian); a
+    tilted wall takes the projection of the normal instead.
     """
     cfg = load_arm_config(name) if not tilt else _tilted(load_arm_config(name), tilt)
     assert (Plant(cfg)._axis is None) == bool(tilt)

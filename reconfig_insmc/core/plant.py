@@ -184,6 +184,7 @@ class Plant:
         self._drift = np.zeros(1)
         self._bb = self.beta * self.beta
         self._wall_at = WallCache(cfg.constraint.wall)
+        self._constrained_dynamics = self._constraint_dynamics() if constrained else None
         # the compiled path (plant_kernel): per-module constants and drive states in arrays,
         # the RK4 stage state and derivatives in buffers
         self.compiled = compiled_default() if compiled is None else bool(compiled)
@@ -196,9 +197,6 @@ class Plant:
             self._w = kn.work_array(self.nq)
             self._xs = self._w[kn.XS]  # views of the work array: the stage state and the
             self._gen = self._w[kn.GEN, :self.nq]  # generalized forces there
-            self._axis_dynamics = (
-                self._axis_dynamics_closure() if constrained and self._axis is not None else None
-            )
 
     # ------------------------------------------------------------------ state
     def set_state(self, q_link, dq_link, theta_m, dtheta_m) -> None:
@@ -333,37 +331,58 @@ class Plant:
 
     def _dynamics(self, t: float, q: np.ndarray, v: np.ndarray, gen: np.ndarray, report: bool):
         """:meth:`_evaluate` at the generalized forces ``gen`` (N m)."""
-        model, data = self.model, self.data
-        if not self.constrained:
-            a = pin.aba(model, data, q, v, gen)
-            if report:
-                return a, 0.0, self._taus(), None, None, None
+        a, p, phi, dphi = (self._constrained_dynamics or self._free_dynamics)(t, q, v, gen)
+        if not report:
             return a, 0.0, None, None, None, None
-        ee = self.arm.ee_frame
-        pin.computeAllTerms(model, data, q, v)
-        J = pin.getFrameJacobian(model, data, ee, WORLD)
-        p = pin.updateFramePlacement(model, data, ee).translation
-        drift = pin.getFrameClassicalAcceleration(model, data, ee, WORLD).linear
-        d, dd, ddd = self._wall_at(t)
-        k = self._axis
-        if k is not None:
-            Jn = J[k:k + 1]
-            phi = float(p[k]) - d
-            ndrift = float(drift[k])
-        else:
-            Jn = self._nrow @ J[:3]
-            n0, n1, n2 = self._n3
-            p0, p1, p2 = p.tolist()
-            phi = n0 * p0 + n1 * p1 + n2 * p2 - d
-            d0, d1, d2 = drift.tolist()
-            ndrift = n0 * d0 + n1 * d1 + n2 * d2
-        dphi = float(Jn[0].dot(v)) - dd
-        # forwardDynamics: M a + nle = Q + Jn^T lambda, Jn a = -gamma
-        self._drift[0] = ndrift - (ddd - 2.0 * self.alpha * dphi - self._bb * phi)
-        a = pin.forwardDynamics(model, data, gen, Jn, self._drift)
-        if report:
-            return a, float(data.lambda_c[0]), self._taus(), p.copy(), phi, dphi
-        return a, 0.0, None, None, None, None
+        if not self.constrained:
+            return a, 0.0, self._taus(), None, None, None
+        return a, float(self.data.lambda_c[0]), self._taus(), p.copy(), phi, dphi
+
+    def _free_dynamics(self, t: float, q: np.ndarray, v: np.ndarray, gen: np.ndarray) -> tuple:
+        """Return the accelerations (rad/s^2) without the constraint (ABA), and three Nones."""
+        return pin.aba(self.model, self.data, q, v, gen), None, None, None
+
+    def _constraint_dynamics(self):
+        """
+        Return ``dynamics(t, q, v, gen)`` = (a, p_ee, phi, phi') of the constrained arm.
+
+        The operations :meth:`_evaluate` describes, with Pinocchio's functions and the
+        constants bound once, not looked up in each of the 8 evaluations of a period; both
+        paths (plain and compiled) call it. A wall normal to a coordinate axis (the shipped
+        arms) takes one row of the frame Jacobian, any other direction is projected. It holds
+        no reference to the plant, so a plant is freed when its last reference goes, without
+        the cyclic collector.
+        """
+        all_terms, frame_jacobian, placement, classical, fd = (
+            pin.computeAllTerms, pin.getFrameJacobian, pin.updateFramePlacement,
+            pin.getFrameClassicalAcceleration, pin.forwardDynamics,
+        )
+        model, data, ee, k = self.model, self.data, self.arm.ee_frame, self._axis
+        wall_at, rhs, alpha, bb = self._wall_at, self._drift, self.alpha, self._bb
+        nrow, (n0, n1, n2) = self._nrow, self._n3
+
+        def dynamics(t: float, q: np.ndarray, v: np.ndarray, gen: np.ndarray) -> tuple:
+            all_terms(model, data, q, v)
+            J = frame_jacobian(model, data, ee, WORLD)
+            p = placement(model, data, ee).translation
+            drift = classical(model, data, ee, WORLD).linear
+            d, dd, ddd = wall_at(t)
+            if k is not None:
+                Jn = J[k:k + 1]
+                phi = float(p[k]) - d
+                ndrift = float(drift[k])
+            else:
+                Jn = nrow @ J[:3]
+                p0, p1, p2 = p.tolist()
+                phi = n0 * p0 + n1 * p1 + n2 * p2 - d
+                d0, d1, d2 = drift.tolist()
+                ndrift = n0 * d0 + n1 * d1 + n2 * d2
+            dphi = float(Jn[0].dot(v)) - dd
+            # forwardDynamics: M a + nle = Q + Jn^T lambda, Jn a = -gamma
+            rhs[0] = ndrift - (ddd - 2.0 * alpha * dphi - bb * phi)
+            return fd(model, data, gen, Jn, rhs), p, phi, dphi
+
+        return dynamics
 
     def accelerations(self, t: float, x: np.ndarray, tau_motor) -> tuple[np.ndarray, float, list]:
         """
@@ -487,7 +506,8 @@ class Plant:
         h6 = h / 6.0
         kn, w, nq, data, constrained = self._kernel, self._w, self.nq, self.data, self.constrained
         stage, finish, idx, par, drv = kn.stage, kn.finish, self._idx, self._par, self._drv
-        dynamics = self._axis_dynamics or self._general_dynamics
+        dynamics = self._constrained_dynamics or self._free_dynamics
+        q, v, gen = self._xs[:nq], self._xs[nq:], self._gen  # views of the work array
         w[kn.X] = self.x
         w[kn.TAU, :self.n] = tau
         first = None
@@ -497,7 +517,7 @@ class Plant:
             code, dth = stage(w, 0, 0.0, self._zeros, nq, idx, par, drv)
             if code:
                 self._overload(code, dth)
-            a, p, phi, dphi = dynamics(t, first is None)
+            a, p, phi, dphi = dynamics(t, q, v, gen)
             if first is None:
                 lam = float(data.lambda_c[0]) if constrained else 0.0
                 first = (lam, drv[:, 0].tolist(), None if p is None else p.copy(), phi, dphi)
@@ -505,48 +525,11 @@ class Plant:
                 code, dth = stage(w, s, c, a, nq, idx, par, drv)
                 if code:
                     self._overload(code, dth)
-                a = dynamics(t + c, False)[0]
+                a = dynamics(t + c, q, v, gen)[0]
             finish(w, a, nq, h6)
             self.plant_steps += 1
         self._accept(w[kn.X].copy(), t1)
         return first
-
-    def _general_dynamics(self, t: float, report: bool) -> tuple:
-        """:meth:`_dynamics` at the stage state and forces: (a, p_ee, phi, phi')."""
-        a, _, _, p, phi, dphi = self._dynamics(t, self._xs[:self.nq], self._xs[self.nq:],
-                                               self._gen, report)
-        return a, p, phi, dphi
-
-    def _axis_dynamics_closure(self):
-        """
-        Return ``dynamics(t, report)`` at the stage state for a wall normal to a coordinate axis.
-
-        :meth:`_dynamics`'s operations for that case, with Pinocchio's functions, the work
-        array's views and the constants bound once, not looked up in each of the 8 evaluations
-        of a period; (a, p_ee, phi, phi') at every call. It holds no reference to the plant,
-        so a plant is freed when its last reference goes, without the cyclic collector.
-        """
-        all_terms, frame_jacobian, placement, classical, fd = (
-            pin.computeAllTerms, pin.getFrameJacobian, pin.updateFramePlacement,
-            pin.getFrameClassicalAcceleration, pin.forwardDynamics,
-        )
-        model, data, ee, k, nq = self.model, self.data, self.arm.ee_frame, self._axis, self.nq
-        q, v, gen = self._xs[:nq], self._xs[nq:], self._gen  # views of the work array
-        wall_at, rhs, alpha, bb = self._wall_at, self._drift, self.alpha, self._bb
-
-        def dynamics(t: float, report: bool) -> tuple:
-            all_terms(model, data, q, v)
-            J = frame_jacobian(model, data, ee, WORLD)
-            p = placement(model, data, ee).translation
-            drift = classical(model, data, ee, WORLD).linear
-            d, dd, ddd = wall_at(t)
-            Jn = J[k:k + 1]
-            phi = float(p[k]) - d
-            dphi = float(Jn[0].dot(v)) - dd
-            rhs[0] = float(drift[k]) - (ddd - 2.0 * alpha * dphi - bb * phi)
-            return fd(model, data, gen, Jn, rhs), p, phi, dphi
-
-        return dynamics
 
     def _accept(self, x: np.ndarray, t1: float) -> None:
         """Take the integrated state x at t1 (s); raise SimulationAborted if it is not finite."""
