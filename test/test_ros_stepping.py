@@ -647,6 +647,22 @@ def test_a_restarted_node_that_answers_before_the_step_it_is_awaited_at_rejoins_
     assert [(e.kind, round(e.t * 1e3)) for e in sim.episodes.events] == [("module_rejoined", 5)]
 
 
+def test_a_wait_left_for_a_module_taken_off_the_arm_is_dropped_when_the_episode_runs():
+    """
+    A restarted node awaited at a step the episode did not reach, and its module forgotten.
+
+    Re-assembling the arm forgets lost modules no longer on it; their waits go too, or a later
+    loss of a module of that name would be awaited for ``startup_timeout_s`` at once.
+    """
+    sim = _LockstepSim(0)
+    sim.modules.lost.clear()  # forgotten (ModuleSet.forget_absent_lost)
+    ls = _lockstep(sim)
+    ls.rejoin_at["joint2"] = 3
+    ls.run(0, sim.steps)
+    assert ls.rejoin_at == {}
+    assert [u[1] for u in sim.applied] == [2.0 + k for k in range(sim.steps)]
+
+
 def test_a_matched_restarted_node_that_misses_its_first_step_rejoins_once_caught_up():
     """
     Wait up to startup_timeout_s for its first answer, then go on without losing it again.

@@ -214,6 +214,11 @@ class Lockstep(Stepper):
         last = [0.0]
         stamps = sim.cmd_stamp
         lost = sim.modules.lost
+        # a module awaited at a step it did not reach was taken off the arm meanwhile
+        # (forget_absent_lost); within an episode a module rejoins at its awaited step, whose
+        # wait then ends its entry
+        for nm in [nm for nm in self.rejoin_at if nm not in lost]:
+            del self.rejoin_at[nm]
         if k >= steps:
             return k, "end", None, {}
         _, meas, refs = core.observe(k - k0)
@@ -280,8 +285,6 @@ class Lockstep(Stepper):
                         # and may have gone out before the recorder matched its writer
                         ahead = self.rejoin_at.get(names[i], k) > k
                         got[i] = i not in late and not ahead and self.rejoin_check(i, k_ns, t)
-                for nm in [nm for nm in self.rejoin_at if nm not in lost]:
-                    del self.rejoin_at[nm]  # it rejoined before the step it was awaited at
             u = [sim.cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
             last_u = u
             try:
