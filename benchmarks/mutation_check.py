@@ -50,12 +50,15 @@ PLANT = "reconfig_insmc/core/plant.py"
 HD = "reconfig_insmc/core/harmonic_drive.py"
 FRIC = "reconfig_insmc/core/friction.py"
 TRAJ = "reconfig_insmc/core/trajectory.py"
+KERNEL = "reconfig_insmc/core/plant_kernel.py"
 
 # test files per group, fastest and most specific first (pytest -x stops at the first failure)
 TESTS = {
     "controller": ["test/test_control_laws.py", "test/test_controllers.py"],
     "plant": ["test/test_plant_terms.py", "test/test_dynamics.py"],
     "reference": ["test/test_trajectory.py", "test/test_dynamics.py"],
+    # the compiled constrained dynamics, against the plain path's Pinocchio calls
+    "kernel": ["test/test_plant_kernel.py"],
     "shared": [
         "test/test_control_laws.py",
         "test/test_plant_terms.py",
@@ -577,6 +580,36 @@ MUTANTS = [
        "if not max(map(abs, F.tolist())) < self.check_tol:", "if False:"),
     _m("reference: the knot sample interpolated, not copied", TRAJ, "reference",
        "Y[0], D[0], A[0] = y0, d0, a0", "pass"),
+    # the compiled constrained dynamics (plant_kernel.acceleration)
+    _m("plant kernel: flip the velocity-product acceleration", KERNEL, "kernel",
+       "- geo[BB] * phi - ndrift", "- geo[BB] * phi + ndrift"),
+    _m("plant kernel: flip the Baumgarte position term", KERNEL, "kernel",
+       "- geo[BB] * phi - ndrift", "+ geo[BB] * phi - ndrift"),
+    _m("plant kernel: flip the Baumgarte rate term", KERNEL, "kernel",
+       "b = ddd - 2.0 * geo[ALPHA]", "b = ddd + 2.0 * geo[ALPHA]"),
+    _m("plant kernel: drop the wall's acceleration", KERNEL, "kernel",
+       "b = ddd - 2.0", "b = -2.0"),
+    _m("plant kernel: n x p for p x n in the Jacobian", KERNEL, "kernel",
+       "m0, m1, m2 = p1 * n2 - p2 * n1, p2 * n0 - p0 * n2, p0 * n1 - p1 * n0",
+       "m0, m1, m2 = p2 * n1 - p1 * n2, p0 * n2 - p2 * n0, p1 * n0 - p0 * n1"),
+    _m("plant kernel: the Jacobian off the support", KERNEL, "kernel",
+       "jn[j] = geo[SUPPORT + j] * (", "jn[j] = ("),
+    _m("plant kernel: drop omega x u in the classical acceleration", KERNEL, "kernel",
+       "- al[5] * t1 + w1 * u2 - w2 * u1", "- al[5] * t1"),
+    _m("plant kernel: drop alpha x t in the classical acceleration", KERNEL, "kernel",
+       "c0 = al[0] + al[4] * t2 - al[5] * t1", "c0 = al[0]"),
+    _m("plant kernel: R for R^T in p_ee", KERNEL, "kernel",
+       "p0 = op[0] + rt[0, 0] * t0 + rt[1, 0] * t1 + rt[2, 0] * t2",
+       "p0 = op[0] + rt[0, 0] * t0 + rt[0, 1] * t1 + rt[0, 2] * t2"),
+    _m("plant kernel: flip the Cholesky update", KERNEL, "kernel",
+       "s -= lf[i, k] * af[k]", "s += lf[i, k] * af[k]"),
+    _m("plant kernel: M's lower triangle for its upper", KERNEL, "kernel",
+       "s = mt[i, j]", "s = mt[j, i]",
+       equivalent="M is symmetric: Pinocchio's computeAllTerms fills both triangles"),
+    _m("plant kernel: flip lambda", KERNEL, "kernel",
+       "lam = (b - ja) / jy", "lam = (b + ja) / jy"),
+    _m("plant kernel: no constraint", KERNEL, "kernel",
+       "if geo[CONSTRAINED] == 0.0:", "if True:"),
 ]
 
 # --------------------------------------------------------------------------- the machinery

@@ -1,9 +1,12 @@
 """
-The plant's compiled scalar parts (plant_kernel) give the very numbers of the plain-Python path.
+The plant's compiled path (plant_kernel) against the plain-Python one, which calls Pinocchio.
 
-Both paths compute eq. (2), eq. (3), the ripple and the RK4 bookkeeping with the same
-arithmetic in the same order; these tests compare them bit for bit (forces at random states,
-whole closed-loop runs, an overload) and check the switch between them.
+The forces (eq. (2), eq. (3), the ripple) and the RK4 bookkeeping use the same arithmetic in
+the same order on both paths: bit for bit. The accelerations are computed differently: the
+plain path calls Pinocchio's frame functions and its constrained ``forwardDynamics``, the
+compiled one solves the same system itself from ``computeAllTerms``'s data
+(``plant_kernel.acceleration``), so they agree to round-off, and the closed loop, which
+amplifies round-off, to a tolerance over a short run.
 """
 
 from __future__ import annotations
@@ -73,12 +76,30 @@ def _states(plant, rng, n):
         ("b", "true_sign"),
         ("a", "true_sign_no_position_term"),
         ("b", "no_ripple"),
+        ("b", "tilted"),
+        ("c3", "tilted"),
+        ("a", "unconstrained"),
+        ("c3", "unconstrained"),
+        ("c3", "spatial"),
     ],
 )
 def test_compiled_forces_and_accelerations_equal_the_python_ones(name, variant, monkeypatch):
-    """Forces, drive torques, warm starts and accelerations: bit for bit, both plants."""
-    cfg = _variant(load_arm_config(name), variant)
-    py, cc = Plant(cfg, compiled=False), Plant(cfg, compiled=True)
+    """
+    Forces, drive torques and warm starts bit for bit; accelerations and lambda to round-off.
+
+    The plain path's accelerations are Pinocchio's (frame functions and ``forwardDynamics``,
+    or ABA without the constraint): the check of the compiled constrained dynamics against
+    another implementation, for walls along an axis and tilted ones.
+    """
+    constrained = variant != "unconstrained"
+    cfg = load_arm_config(name)
+    if variant == "tilted":
+        cfg = _tilted(cfg, 0.4)
+    elif variant == "spatial":
+        cfg = _spatial(_tilted(cfg, 0.4))
+    elif constrained:
+        cfg = _variant(cfg, variant)
+    py, cc = Plant(cfg, constrained, compiled=False), Plant(cfg, constrained, compiled=True)
     assert not py.compiled and cc.compiled
     calls = []
     slow = TrueDrive._safeguarded
@@ -96,13 +117,21 @@ def test_compiled_forces_and_accelerations_equal_the_python_ones(name, variant, 
         assert cc._drv.tolist() == warm
         a_py, lam_py, t_py = py.accelerations(0.3, x, u)
         a_cc, lam_cc, t_cc = cc.accelerations(0.3, x, u)
-        assert a_py.tolist() == a_cc.tolist() and lam_py == lam_cc and t_py == t_cc
+        assert t_py == t_cc
+        scale = 1.0 + np.max(np.abs(a_py))
+        assert np.max(np.abs(a_py - a_cc)) <= 1e-12 * scale
+        assert abs(lam_py - lam_cc) <= 1e-12 * (1.0 + abs(lam_py))
+        assert (lam_py == 0.0) == (not constrained)
+        if constrained:
+            r_py, r_cc = py._evaluate(0.3, q, v, u, True), cc._evaluate(0.3, q, v, u, True)
+            assert np.max(np.abs(r_py[3] - r_cc[3])) <= 1e-14  # p_ee (m)
+            assert abs(r_py[4] - r_cc[4]) <= 1e-14 and abs(r_py[5] - r_cc[5]) <= 1e-12
     assert len(calls) > 10  # the safeguarded iteration was compared too, not only the fast path
 
 
 @pytest.mark.parametrize("constrained", [True, False])
 def test_compiled_steps_equal_the_python_ones(constrained):
-    """Plant.step over 300 control periods: states and reports bit for bit."""
+    """Plant.step over 300 control periods, open loop: states and reports to 1e-9."""
     cfg = load_arm_config("b")
     plants = [Plant(cfg, constrained, compiled=c) for c in (False, True)]
     q0 = np.array(cfg.task.ik_guess)
@@ -112,15 +141,30 @@ def test_compiled_steps_equal_the_python_ones(constrained):
     for k in range(300):
         u = [0.3 * np.sin(0.01 * k + i) for i in range(cfg.n)]
         s_py, s_cc = (p.step(u, k * h, (k + 1) * h) for p in plants)
-        assert plants[0].x.tolist() == plants[1].x.tolist()
-        assert s_py.tau_fc.tolist() == s_cc.tau_fc.tolist()
-        assert (s_py.constraint_force, s_py.phi, s_py.dphi) == (
-            s_cc.constraint_force,
-            s_cc.phi,
-            s_cc.dphi,
-        )
-        assert np.array_equal(s_py.ee, s_cc.ee)
+        close = _close(1e-9)
+        assert close(plants[0].x, plants[1].x)
+        assert close(s_py.tau_fc, s_cc.tau_fc)
+        assert close(s_py.constraint_force, s_cc.constraint_force)
+        if constrained:
+            assert abs(s_py.phi - s_cc.phi) < 1e-12 and abs(s_py.dphi - s_cc.dphi) < 1e-10
+        assert close(s_py.ee, s_cc.ee)
     assert plants[0].plant_steps == plants[1].plant_steps == 300 * cfg.simulation.substeps
+
+
+def _close(tol):
+    """Return ``close(a, b)``: max |a - b| / (1 + |a|) <= tol, elementwise."""
+    def close(a, b):
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        return a.shape == b.shape and bool(np.all(np.abs(a - b) <= tol * (1.0 + np.abs(a))))
+    return close
+
+
+def _spatial(cfg):
+    """Return cfg with skewed joint axes and an end effector off the flange's x axis."""
+    mods = list(cfg.modules)
+    for i, rpy in ((1, (0.4, -0.3, 0.2)), (2, (-0.5, 0.2, 0.6))):
+        mods[i] = dataclasses.replace(mods[i], mount_rpy=rpy)
+    return dataclasses.replace(cfg, modules=tuple(mods), ee_xyz=(0.02, -0.05, 0.04))
 
 
 def _tilted(cfg, angle):
@@ -139,10 +183,11 @@ def _tilted(cfg, angle):
 )
 def test_compiled_closed_loop_equals_the_python_one(name, controller, tilt, monkeypatch):
     """
-    simulate() with RECONFIG_INSMC_COMPILED=0 and =1: every time series bit for bit.
+    simulate() with RECONFIG_INSMC_COMPILED=0 and =1: every time series to 1e-7 in 0.4 s.
 
-    The shipped walls are normal to a coordinate axis (one row of the frame Jacobian); a
-    tilted wall takes the projection of the normal instead.
+    (The controllers' switching amplifies round-off: after 2 s the paths differ by up to
+    1e-6 rad in q.) The shipped walls are normal to a coordinate axis (the plain path takes
+    one row of the frame Jacobian); a tilted wall takes the projection of the normal.
     """
     cfg = load_arm_config(name) if not tilt else _tilted(load_arm_config(name), tilt)
     assert (Plant(cfg)._axis is None) == bool(tilt)
@@ -153,8 +198,9 @@ def test_compiled_closed_loop_equals_the_python_one(name, controller, tilt, monk
         arrays, events, counters = simulate(cfg, controller, 0.4)
         assert counters["aborted"] is None
         out[flag] = arrays
+    close = _close(1e-7)
     for key, val in out["0"].items():
-        assert np.array_equal(val, out["1"][key]), key
+        assert close(val, out["1"][key]), key
 
 
 def test_compiled_overload_is_the_same_event():
@@ -182,3 +228,14 @@ def test_the_switch(monkeypatch):
     monkeypatch.setenv("RECONFIG_INSMC_COMPILED", "0")
     assert not Plant(cfg).compiled
     assert Plant(cfg, compiled=True).compiled
+
+
+def test_a_plant_refuses_to_be_copied():
+    """The compiled path reads its own data by address: a copy would read the original's."""
+    import copy
+    import pickle
+
+    plant = Plant(load_arm_config("a"))
+    for copier in (copy.deepcopy, copy.copy, pickle.dumps):
+        with pytest.raises(TypeError, match="cannot be copied"):
+            copier(plant)

@@ -16,8 +16,10 @@ The rotor coupling of eq. (1) comes out of Pinocchio's mass matrix, since rotors
 the previous link. Each evaluation of the dynamics is one pass of Pinocchio's ``computeAllTerms``
 (mass matrix, nonlinear effects, Jacobians, the end effector's velocity-product acceleration)
 and one constrained forward dynamics (a Cholesky factorization of M and the 1 x 1 Schur
-complement of the constraint). Integration: classical RK4 at ``plant_step`` (finer than the
-control period), the state in one numpy vector, the generalized forces in plain floats.
+complement of the constraint): Pinocchio's frame functions and ``forwardDynamics`` on the plain
+path, :func:`plant_kernel.acceleration` on Pinocchio's data on the compiled one. Integration:
+classical RK4 at ``plant_step`` (finer than the control period), the state in one numpy vector,
+the generalized forces in plain floats.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from reconfig_insmc.core.harmonic_drive import (
 )
 
 WORLD = pin.LOCAL_WORLD_ALIGNED
+TERMS = pin.computeAllTerms
 _kernel = None  # reconfig_insmc.core.plant_kernel once imported (numba), False if it cannot be
 
 
@@ -193,10 +196,13 @@ class Plant:
         if self.compiled:
             kn = self._kernel = kernel()
             self._idx, self._par, self._drv = kn.pack(self._mods, self.fr)
-            kn.warm_up(self._idx, self._par, self._drv, self.nq)
             self._w = kn.work_array(self.nq)
             self._xs = self._w[kn.XS]  # views of the work array: the stage state and the
             self._gen = self._w[kn.GEN, :self.nq]  # generalized forces there
+            self._lf = kn.factor_array(self.nq)
+            self._geo = self._geometry()
+            self._ptr, self._views = self._data_addresses()
+            kn.warm_up(self._idx, self._par, self._drv, self._geo, self._ptr)
 
     # ------------------------------------------------------------------ state
     def set_state(self, q_link, dq_link, theta_m, dtheta_m) -> None:
@@ -247,6 +253,62 @@ class Plant:
         x = self.x.tolist()
         nq = self.nq
         return [(x[li], x[nq + li], x[ri], x[nq + ri]) for li, ri in zip(self.li, self.ri)]
+
+    # ------------------------------------------------------------------ compiled dynamics
+    def _geometry(self) -> np.ndarray:
+        """Return the constants of plant_kernel.acceleration (the end effector's offset, ...)."""
+        kn = self._kernel
+        frame = self.model.frames[self.arm.ee_frame]
+        geo = np.zeros(kn.SUPPORT + self.nq)
+        geo[kn.TF:kn.TF + 3] = frame.placement.translation
+        geo[kn.NRM:kn.NRM + 3] = self.normal
+        geo[kn.ALPHA], geo[kn.BB] = self.alpha, self._bb
+        geo[kn.CONSTRAINED] = 1.0 if self.constrained else 0.0
+        for j in self.model.supports[frame.parentJoint]:
+            if j > 0:
+                geo[kn.SUPPORT + self.model.joints[j].idx_v] = 1.0
+        return geo
+
+    def _data_addresses(self) -> tuple[np.ndarray, tuple]:
+        """
+        Return the addresses of the Pinocchio data plant_kernel.acceleration reads, and views.
+
+        eigenpy returns ``data.M`` and the others as views of the data's own memory, which
+        does not move while the data lives (the plant keeps the views, and with them the
+        data). Checked here: the layout (Eigen's, by column), and that each view follows the
+        data through a ``computeAllTerms``, so a binding that returned copies fails loudly.
+        """
+        data, nq = self.data, self.nq
+        par = self.model.frames[self.arm.ee_frame].parentJoint
+
+        def views():
+            return (
+                data.M, data.nle, data.J, data.oMi[par].rotation, data.oMi[par].translation,
+                data.v[par].vector, data.a[par].vector,
+            )
+
+        kept = views()
+        shapes = ((nq, nq), (nq,), (6, nq), (3, 3), (3,), (6,), (6,))
+        for view, shape in zip(kept, shapes):
+            if (view.dtype != np.float64 or view.shape != shape or view.flags.owndata
+                    or not view.flags.f_contiguous):
+                raise RuntimeError(
+                    "this Pinocchio does not expose its data as views by column "
+                    f"({view.shape}, {view.dtype}); run with RECONFIG_INSMC_COMPILED=0"
+                )
+        rng = np.random.default_rng(0)
+        pin.computeAllTerms(self.model, data, rng.uniform(-1, 1, nq), rng.uniform(-1, 1, nq))
+        if not all(np.array_equal(a, b) for a, b in zip(kept, views())):
+            raise RuntimeError(
+                "this Pinocchio returns copies of its data, not views; "
+                "run with RECONFIG_INSMC_COMPILED=0"
+            )
+        pin.computeAllTerms(self.model, data, np.zeros(nq), np.zeros(nq))
+        return np.array([v.ctypes.data for v in kept], dtype=np.int64), kept
+
+    def __reduce__(self):
+        """Refuse to be pickled or copied: the compiled path holds addresses of its data."""
+        raise TypeError("a Plant cannot be copied or pickled; build a new one from its config")
 
     # ------------------------------------------------------------------ dynamics
     def _forces(self, q: np.ndarray, v: np.ndarray, tau_motor) -> tuple[np.ndarray, list]:
@@ -318,10 +380,24 @@ class Plant:
         (Baumgarte stabilisation of the constraint phi = n . p_ee - d(t) = 0).
         """
         if self.compiled:
-            self._compiled_forces(np.concatenate((q, v)), tau_motor)
-            return self._dynamics(t, q, v, self._gen, report)
+            return self._compiled_evaluate(t, q, v, tau_motor, report)
         gen = np.array(self._generalized_forces(q.tolist(), v.tolist(), tau_motor))
         return self._dynamics(t, q, v, gen, report)
+
+    def _compiled_evaluate(self, t: float, q, v, tau_motor, report: bool) -> tuple:
+        """:meth:`_evaluate` on the compiled path: plant_kernel's forces and acceleration."""
+        kn, nq = self._kernel, self.nq
+        self._compiled_forces(np.concatenate((q, v)), tau_motor)
+        pin.computeAllTerms(self.model, self.data, self._xs[:nq], self._xs[nq:])
+        kn.acceleration(self._w, self._geo, self._ptr, self._wall_at(t), self._lf)
+        a = self._w[kn.ACC, :nq].copy()
+        if not report:
+            return a, 0.0, None, None, None, None
+        if not self.constrained:
+            return a, 0.0, self._taus(), None, None, None
+        rep = self._lf[nq]
+        return (a, float(rep[kn.LAM]), self._taus(), rep[kn.PEE:kn.PEE + 3].copy(),
+                float(rep[kn.PHI]), float(rep[kn.DPHI]))
 
     def _taus(self) -> list:
         """Return the drive torques tau_fc (N m) of the last evaluation."""
@@ -499,34 +575,52 @@ class Plant:
         return first
 
     def _integrate_compiled(self, tau, t0: float, t1: float) -> tuple:
-        """:meth:`_integrate` with the scalar parts compiled (plant_kernel): the same numbers."""
+        """
+        :meth:`_integrate` compiled: per evaluation one ``computeAllTerms`` and one kernel call.
+
+        plant_kernel's :func:`next_stage` takes the accelerations of one stage from
+        Pinocchio's data (:func:`acceleration`) and forms the next stage and its forces.
+        """
         n = self.substeps
         h = (t1 - t0) / n
         hh = 0.5 * h
         h6 = h / 6.0
-        kn, w, nq, data, constrained = self._kernel, self._w, self.nq, self.data, self.constrained
-        stage, finish, idx, par, drv = kn.stage, kn.finish, self._idx, self._par, self._drv
-        dynamics = self._constrained_dynamics or self._free_dynamics
-        q, v, gen = self._xs[:nq], self._xs[nq:], self._gen  # views of the work array
+        kn, w, nq, model, data = self._kernel, self._w, self.nq, self.model, self.data
+        stage, next_stage, last_stage, terms = kn.stage, kn.next_stage, kn.last_stage, TERMS
+        idx, par, drv, geo, lf = self._idx, self._par, self._drv, self._geo, self._lf
+        ptr = self._ptr
+        wall, zeros = self._wall_at, self._zeros
+        q, v = self._xs[:nq], self._xs[nq:]  # views of the work array
         w[kn.X] = self.x
         w[kn.TAU, :self.n] = tau
         first = None
         for j in range(n):
             t = t0 + j * h
             self.t = t
-            code, dth = stage(w, 0, 0.0, self._zeros, nq, idx, par, drv)
+            code, dth = stage(w, 0, 0.0, zeros, nq, idx, par, drv)
             if code:
                 self._overload(code, dth)
-            a, p, phi, dphi = dynamics(t, q, v, gen)
+            terms(model, data, q, v)
             if first is None:
-                lam = float(data.lambda_c[0]) if constrained else 0.0
-                first = (lam, drv[:, 0].tolist(), None if p is None else p.copy(), phi, dphi)
-            for s, c in ((1, hh), (2, hh), (3, h)):  # stage s starts at t + c
-                code, dth = stage(w, s, c, a, nq, idx, par, drv)
-                if code:
-                    self._overload(code, dth)
-                a = dynamics(t + c, q, v, gen)[0]
-            finish(w, a, nq, h6)
+                taus = drv[:, 0].tolist()
+            code, dth = next_stage(w, 1, hh, idx, par, drv, geo, ptr, wall(t), lf)
+            if first is None:
+                rep = lf[nq]
+                first = (float(rep[kn.LAM]), taus, rep[kn.PEE:kn.PEE + 3].copy(),
+                         float(rep[kn.PHI]), float(rep[kn.DPHI])) if self.constrained else (
+                             0.0, taus, None, None, None)
+            if code:
+                self._overload(code, dth)
+            terms(model, data, q, v)
+            code, dth = next_stage(w, 2, hh, idx, par, drv, geo, ptr, wall(t + hh), lf)
+            if code:
+                self._overload(code, dth)
+            terms(model, data, q, v)
+            code, dth = next_stage(w, 3, h, idx, par, drv, geo, ptr, wall(t + hh), lf)
+            if code:
+                self._overload(code, dth)
+            terms(model, data, q, v)
+            last_stage(w, h6, geo, ptr, wall(t + h), lf)
             self.plant_steps += 1
         self._accept(w[kn.X].copy(), t1)
         return first

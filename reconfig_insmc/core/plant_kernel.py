@@ -1,11 +1,17 @@
 """
-The plant's scalar parts compiled (numba): eq. (2) and (3) per module and the RK4 bookkeeping.
+The plant's compiled parts (numba): eqs. (2) and (3), the RK4 bookkeeping, the constrained solve.
 
 One call per evaluation of the dynamics: :func:`stage` forms the RK4 stage state from the
 previous stage's derivative and computes the generalized forces of the drives, friction and
 motors at it (the same arithmetic, in the same order, as :meth:`Plant._generalized_forces`,
 :meth:`TrueDrive.torque` and :func:`friction_function`, so the numbers agree bit for bit);
-:func:`finish` combines the four stages. Pinocchio's calls stay in Python between them.
+:func:`finish` combines the four stages. Pinocchio's one call stays in Python between them.
+
+The constrained dynamics follow in the same call (:func:`next_stage`, :func:`last_stage`):
+after the plant's one ``computeAllTerms`` of the stage state, :func:`acceleration` reads
+Pinocchio's data by address and solves for the accelerations and lambda, so an evaluation is
+one Pinocchio call and one compiled call. Its numbers agree with the plain path's Pinocchio
+frame functions and ``forwardDynamics`` to round-off, not bit for bit.
 
 Layout of the arrays (one row per module):
 
@@ -18,8 +24,16 @@ Layout of the arrays (one row per module):
 * ``w``, the work array of one RK4 step (:data:`WORK_ROWS` rows of 2 nq): row :data:`X` the
   step's start state, rows :data:`K1` to K1 + 2 the first three stage derivatives, :data:`XS`
   the stage state, :data:`GEN` the generalized forces (first nq), :data:`TAU` the motor
-  torques (first n). One array instead of seven: numba unboxes each array argument of a call
-  from Python, about 0.07 us apiece, and the plant calls :func:`stage` 8 times a period.
+  torques (first n), :data:`ACC` the accelerations, and three rows of the solve (first nq);
+* ``lf`` (:func:`factor_array`): M's Cholesky factor, and in its last row lambda, phi, phi'
+  and p_ee;
+* ``geo`` (``Plant._geometry``): the end effector's offset, the wall normal, alpha, beta^2,
+  the constraint flag and the end effector's support; ``ptr``: the addresses of Pinocchio's
+  data (``Plant._data_addresses``).
+
+Few arrays per call: numba unboxes each array argument of a call from Python, 0.07-0.13 us
+apiece, and the plant makes 8 calls a period; reading Pinocchio's seven arrays by address
+instead of passing their views saves about 1 us a call.
 """
 
 from __future__ import annotations
@@ -27,14 +41,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import carray, njit, types
+from numba.extending import intrinsic
 
 NPAR = 18
 GAM, INV_GAM, KA, KPH = 0, 1, 2, 3
 B, FC, FS, FT, FTH, CYC, VS = 4, 5, 6, 7, 8, 9, 10
 CF, K, A, WG, WGS, CFK, LIM = 11, 12, 13, 14, 15, 16, 17
 X, K1, XS, GEN, TAU = 0, 1, 4, 5, 6  # rows of the work array w
-WORK_ROWS = 7
+ACC, AFREE, MJN, JN = 7, 8, 9, 10  # ... and its rows of the constrained dynamics (first nq)
+WORK_ROWS = 11
+LAM, PHI, DPHI, PEE = 0, 1, 2, 3  # the report row of the factor array (p_ee: 3 entries)
+TF, NRM, ALPHA, BB, CONSTRAINED, SUPPORT = 0, 3, 6, 7, 8, 9  # the geometry array
 
 
 @njit(cache=True)
@@ -178,6 +196,142 @@ def finish(w, a, nq, h6):
         x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4)
 
 
+@intrinsic
+def _at(typingctx, address):
+    """Return the float64 pointer at an integer address (``Plant._data_addresses``)."""
+    sig = types.CPointer(types.float64)(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+@njit(cache=True, error_model="numpy")
+def acceleration(w, geo, ptr, wall, lf):
+    """
+    Solve the constrained forward dynamics at ``w[XS]``, after a computeAllTerms there.
+
+    ``ptr`` holds the addresses of Pinocchio's data (:func:`pinocchio_views`): M, the
+    nonlinear effects, the joints' Jacobians (world frame), the rotation and the translation of
+    the end effector's parent joint, that joint's spatial velocity and velocity-product
+    acceleration (local frame); Eigen stores the matrices by column, so they are read here as
+    their transposes. ``geo`` holds the end effector's offset in that joint's frame (m), the
+    wall normal, alpha (1/s), beta^2 (1/s^2), the constraint flag and the mask of the
+    Jacobian's columns that move the end effector (its support); ``wall`` = (d, d', d'') at the
+    stage's time. Solves, with a Cholesky factor of M in ``lf``,
+
+        M a = Q - nle + Jn^T lambda,   Jn a = d'' - 2 alpha phi' - beta^2 phi - n . (Jdot v)
+
+    (the system Pinocchio's ``forwardDynamics`` solves on the plain path) into ``w[ACC]``;
+    lambda (N), phi (m), phi' (m/s) and p_ee (m) go into the last row of ``lf``. Without the
+    constraint, ``M a = Q - nle``.
+    """
+    nq = w.shape[1] // 2
+    mt = carray(_at(ptr[0]), (nq, nq))  # mt[j, i] = M[i, j]
+    nle = carray(_at(ptr[1]), (nq,))
+    jt = carray(_at(ptr[2]), (nq, 6))  # jt[j, r] = J[r, j]
+    rt = carray(_at(ptr[3]), (3, 3))  # rt[c, r] = R[r, c]
+    op = carray(_at(ptr[4]), (3,))
+    vl = carray(_at(ptr[5]), (6,))
+    al = carray(_at(ptr[6]), (6,))
+    v = w[XS, nq:]
+    gen, acc, af, y, jn = w[GEN], w[ACC], w[AFREE], w[MJN], w[JN]
+    # Cholesky factor L (lower) of M, from M's upper triangle
+    for j in range(nq):
+        s = mt[j, j]
+        for k in range(j):
+            s -= lf[j, k] * lf[j, k]
+        d = math.sqrt(s)
+        lf[j, j] = d
+        for i in range(j + 1, nq):
+            s = mt[i, j]
+            for k in range(j):
+                s -= lf[i, k] * lf[j, k]
+            lf[i, j] = s / d
+    for i in range(nq):  # forward substitution: L z = Q - nle
+        s = gen[i] - nle[i]
+        for k in range(i):
+            s -= lf[i, k] * af[k]
+        af[i] = s / lf[i, i]
+    for i in range(nq - 1, -1, -1):  # back substitution: L^T a = z
+        s = af[i]
+        for k in range(i + 1, nq):
+            s -= lf[k, i] * af[k]
+        af[i] = s / lf[i, i]
+    if geo[CONSTRAINED] == 0.0:
+        for i in range(nq):
+            acc[i] = af[i]
+        return
+    t0, t1, t2 = geo[TF], geo[TF + 1], geo[TF + 2]
+    n0, n1, n2 = geo[NRM], geo[NRM + 1], geo[NRM + 2]
+    # the end effector's position (world), and in the parent's frame its velocity u and its
+    # classical acceleration c: a_lin + alpha x t + omega x u
+    p0 = op[0] + rt[0, 0] * t0 + rt[1, 0] * t1 + rt[2, 0] * t2
+    p1 = op[1] + rt[0, 1] * t0 + rt[1, 1] * t1 + rt[2, 1] * t2
+    p2 = op[2] + rt[0, 2] * t0 + rt[1, 2] * t1 + rt[2, 2] * t2
+    w0, w1, w2 = vl[3], vl[4], vl[5]
+    u0 = vl[0] + w1 * t2 - w2 * t1
+    u1 = vl[1] + w2 * t0 - w0 * t2
+    u2 = vl[2] + w0 * t1 - w1 * t0
+    c0 = al[0] + al[4] * t2 - al[5] * t1 + w1 * u2 - w2 * u1
+    c1 = al[1] + al[5] * t0 - al[3] * t2 + w2 * u0 - w0 * u2
+    c2 = al[2] + al[3] * t1 - al[4] * t0 + w0 * u1 - w1 * u0
+    # n . (Jdot v) = (R^T n) . c
+    ndrift = (
+        (rt[0, 0] * n0 + rt[0, 1] * n1 + rt[0, 2] * n2) * c0
+        + (rt[1, 0] * n0 + rt[1, 1] * n1 + rt[1, 2] * n2) * c1
+        + (rt[2, 0] * n0 + rt[2, 1] * n1 + rt[2, 2] * n2) * c2
+    )
+    # Jn = n . (J_lin + J_ang x p) on the support = n . J_lin + (p x n) . J_ang
+    m0, m1, m2 = p1 * n2 - p2 * n1, p2 * n0 - p0 * n2, p0 * n1 - p1 * n0
+    dphi = 0.0
+    for j in range(nq):
+        r = jt[j]
+        jn[j] = geo[SUPPORT + j] * (
+            n0 * r[0] + n1 * r[1] + n2 * r[2] + m0 * r[3] + m1 * r[4] + m2 * r[5]
+        )
+        dphi += jn[j] * v[j]
+    d, dd, ddd = wall
+    phi = n0 * p0 + n1 * p1 + n2 * p2 - d
+    dphi -= dd
+    b = ddd - 2.0 * geo[ALPHA] * dphi - geo[BB] * phi - ndrift
+    for i in range(nq):  # M y = Jn^T
+        s = jn[i]
+        for k in range(i):
+            s -= lf[i, k] * y[k]
+        y[i] = s / lf[i, i]
+    for i in range(nq - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, nq):
+            s -= lf[k, i] * y[k]
+        y[i] = s / lf[i, i]
+    jy = ja = 0.0
+    for i in range(nq):
+        jy += jn[i] * y[i]
+        ja += jn[i] * af[i]
+    lam = (b - ja) / jy
+    for i in range(nq):
+        acc[i] = af[i] + lam * y[i]
+    rep = lf[nq]
+    rep[LAM], rep[PHI], rep[DPHI] = lam, phi, dphi
+    rep[PEE], rep[PEE + 1], rep[PEE + 2] = p0, p1, p2
+
+
+@njit(cache=True)
+def next_stage(w, s, c, idx, par, drv, geo, ptr, wall, lf):
+    """:func:`acceleration` of stage s - 1, then :func:`stage` s: one call per evaluation."""
+    acceleration(w, geo, ptr, wall, lf)
+    return stage(w, s, c, w[ACC], w.shape[1] // 2, idx, par, drv)
+
+
+@njit(cache=True)
+def last_stage(w, h6, geo, ptr, wall, lf):
+    """:func:`acceleration` of stage 3, then :func:`finish`: the step's end state in ``w[X]``."""
+    acceleration(w, geo, ptr, wall, lf)
+    finish(w, w[ACC], w.shape[1] // 2, h6)
+
+
 def work_array(nq: int) -> np.ndarray:
     """Return a zeroed work array of one RK4 step for nq coordinates (the layout above)."""
     return np.zeros((WORK_ROWS, 2 * nq))
@@ -206,15 +360,22 @@ def pack(mods: list, frictions: list) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return idx, par, drv
 
 
-def warm_up(idx: np.ndarray, par: np.ndarray, drv: np.ndarray, nq: int) -> None:
+def factor_array(nq: int) -> np.ndarray:
+    """Return the array :func:`acceleration` keeps M's factor in (nq rows) and reports in."""
+    return np.zeros((nq + 1, max(nq, PEE + 3)))
+
+
+def warm_up(idx, par, drv, geo, ptr) -> None:
     """
-    Call the compiled functions once on copies of a plant's arrays (at the plant's state 0).
+    Call the compiled functions once on copies of a plant's arrays (``ptr``: its data's).
 
     numba loads (or compiles) a function at its first call, 0.2-0.5 s even from its on-disk
-    cache: at the plant's construction, not in the first step of a run.
+    cache: at the plant's construction, not in the first step of a run. The plant's data must
+    hold a ``computeAllTerms`` of some state (M positive definite).
     """
-    w, a = work_array(nq), np.zeros(nq)
+    nq = (geo.shape[0] - SUPPORT)
+    w, a, lf = work_array(nq), np.zeros(nq), factor_array(nq)
     d = drv.copy()
-    for s in range(4):
-        stage(w, s, 0.0, a, nq, idx, par, d)
-    finish(w, a, nq, 0.0)
+    stage(w, 0, 0.0, a, nq, idx, par, d)
+    next_stage(w, 1, 0.0, idx, par, d, geo, ptr, (0.0, 0.0, 0.0), lf)
+    last_stage(w, 0.0, geo, ptr, (0.0, 0.0, 0.0), lf)
