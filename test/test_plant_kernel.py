@@ -239,3 +239,15 @@ def test_a_plant_refuses_to_be_copied():
     for copier in (copy.deepcopy, copy.copy, pickle.dumps):
         with pytest.raises(TypeError, match="cannot be copied"):
             copier(plant)
+
+
+def test_the_compiled_wall_is_the_configs():
+    """The kernel's wall (config.ramped_sine compiled) equals PlaneConstraint.wall, ramp too."""
+    from reconfig_insmc.core import plant_kernel as kn
+
+    for name in ("a", "b", "c3"):
+        c = load_arm_config(name).constraint
+        assert c.ramp > 0.0 and c.amplitude != 0.0
+        for t in np.linspace(0.0, 3.0 * c.ramp, 301):
+            got = kn._wall(float(t), c.offset, c.amplitude, c.omega, c.phase, c.ramp)
+            assert got == c.wall(float(t))

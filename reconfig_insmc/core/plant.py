@@ -264,6 +264,8 @@ class Plant:
         geo[kn.NRM:kn.NRM + 3] = self.normal
         geo[kn.ALPHA], geo[kn.BB] = self.alpha, self._bb
         geo[kn.CONSTRAINED] = 1.0 if self.constrained else 0.0
+        c = self.cfg.constraint
+        geo[kn.WALL:kn.WALL + 5] = c.offset, c.amplitude, c.omega, c.phase, c.ramp
         for j in self.model.supports[frame.parentJoint]:
             if j > 0:
                 geo[kn.SUPPORT + self.model.joints[j].idx_v] = 1.0
@@ -389,7 +391,7 @@ class Plant:
         kn, nq = self._kernel, self.nq
         self._compiled_forces(np.concatenate((q, v)), tau_motor)
         pin.computeAllTerms(self.model, self.data, self._xs[:nq], self._xs[nq:])
-        kn.acceleration(self._w, self._geo, self._ptr, self._wall_at(t), self._lf)
+        kn.acceleration(self._w, self._geo, self._ptr, t, self._lf)
         a = self._w[kn.ACC, :nq].copy()
         if not report:
             return a, 0.0, None, None, None, None
@@ -423,10 +425,11 @@ class Plant:
         Return ``dynamics(t, q, v, gen)`` = (a, p_ee, phi, phi') of the constrained arm.
 
         The operations :meth:`_evaluate` describes, with Pinocchio's functions and the
-        constants bound once, not looked up in each of the 8 evaluations of a period; both
-        paths (plain and compiled) call it. A wall normal to a coordinate axis (the shipped
-        arms) takes one row of the frame Jacobian, any other direction is projected. It holds
-        no reference to the plant, so a plant is freed when its last reference goes, without
+        constants bound once, not looked up in each of the 8 evaluations of a period: the
+        plain path's (the compiled one solves the same system in plant_kernel). A wall
+        normal to a coordinate axis (the shipped arms) takes one row of the frame Jacobian,
+        any other direction is projected. It holds no reference to the plant, so a plant is
+        freed when its last reference goes, without
         the cyclic collector.
         """
         all_terms, frame_jacobian, placement, classical, fd = (
@@ -589,7 +592,7 @@ class Plant:
         stage, next_stage, last_stage, terms = kn.stage, kn.next_stage, kn.last_stage, TERMS
         idx, par, drv, geo, lf = self._idx, self._par, self._drv, self._geo, self._lf
         ptr = self._ptr
-        wall, zeros = self._wall_at, self._zeros
+        zeros = self._zeros
         q, v = self._xs[:nq], self._xs[nq:]  # views of the work array
         w[kn.X] = self.x
         w[kn.TAU, :self.n] = tau
@@ -603,7 +606,7 @@ class Plant:
             terms(model, data, q, v)
             if first is None:
                 taus = drv[:, 0].tolist()
-            code, dth = next_stage(w, 1, hh, idx, par, drv, geo, ptr, wall(t), lf)
+            code, dth = next_stage(w, 1, hh, idx, par, drv, geo, ptr, t, lf)
             if first is None:
                 rep = lf[nq]
                 first = (float(rep[kn.LAM]), taus, rep[kn.PEE:kn.PEE + 3].copy(),
@@ -612,15 +615,15 @@ class Plant:
             if code:
                 self._overload(code, dth)
             terms(model, data, q, v)
-            code, dth = next_stage(w, 2, hh, idx, par, drv, geo, ptr, wall(t + hh), lf)
+            code, dth = next_stage(w, 2, hh, idx, par, drv, geo, ptr, t + hh, lf)
             if code:
                 self._overload(code, dth)
             terms(model, data, q, v)
-            code, dth = next_stage(w, 3, h, idx, par, drv, geo, ptr, wall(t + hh), lf)
+            code, dth = next_stage(w, 3, h, idx, par, drv, geo, ptr, t + hh, lf)
             if code:
                 self._overload(code, dth)
             terms(model, data, q, v)
-            last_stage(w, h6, geo, ptr, wall(t + h), lf)
+            last_stage(w, h6, geo, ptr, t + h, lf)
             self.plant_steps += 1
         self._accept(w[kn.X].copy(), t1)
         return first

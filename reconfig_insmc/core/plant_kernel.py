@@ -44,6 +44,10 @@ import numpy as np
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
+from reconfig_insmc.core.config import ramped_sine
+
+_wall = njit(cache=True)(ramped_sine)  # the very function of PlaneConstraint.wall, compiled
+
 NPAR = 18
 GAM, INV_GAM, KA, KPH = 0, 1, 2, 3
 B, FC, FS, FT, FTH, CYC, VS = 4, 5, 6, 7, 8, 9, 10
@@ -52,7 +56,9 @@ X, K1, XS, GEN, TAU = 0, 1, 4, 5, 6  # rows of the work array w
 ACC, AFREE, MJN, JN = 7, 8, 9, 10  # ... and its rows of the constrained dynamics (first nq)
 WORK_ROWS = 11
 LAM, PHI, DPHI, PEE = 0, 1, 2, 3  # the report row of the factor array (p_ee: 3 entries)
-TF, NRM, ALPHA, BB, CONSTRAINED, SUPPORT = 0, 3, 6, 7, 8, 9  # the geometry array
+TF, NRM, ALPHA, BB, CONSTRAINED = 0, 3, 6, 7, 8  # the geometry array: constants,
+WALL = 9  # the wall's offset, amplitude, omega, phase and ramp (config.ramped_sine),
+SUPPORT = 14  # and the support mask (nq entries)
 
 
 @njit(cache=True)
@@ -208,7 +214,7 @@ def _at(typingctx, address):
 
 
 @njit(cache=True, error_model="numpy")
-def acceleration(w, geo, ptr, wall, lf):
+def acceleration(w, geo, ptr, t, lf):
     """
     Solve the constrained forward dynamics at ``w[XS]``, after a computeAllTerms there.
 
@@ -217,9 +223,10 @@ def acceleration(w, geo, ptr, wall, lf):
     the end effector's parent joint, that joint's spatial velocity and velocity-product
     acceleration (local frame); Eigen stores the matrices by column, so they are read here as
     their transposes. ``geo`` holds the end effector's offset in that joint's frame (m), the
-    wall normal, alpha (1/s), beta^2 (1/s^2), the constraint flag and the mask of the
-    Jacobian's columns that move the end effector (its support); ``wall`` = (d, d', d'') at the
-    stage's time. Solves, with a Cholesky factor of M in ``lf``,
+    wall normal, alpha (1/s), beta^2 (1/s^2), the constraint flag, the wall's motion and the
+    mask of the Jacobian's columns that move the end effector (its support); ``t`` is the
+    stage's time (s), at which the wall (``PlaneConstraint.wall``) is d, d', d''. Solves, with
+    a Cholesky factor of M in ``lf``,
 
         M a = Q - nle + Jn^T lambda,   Jn a = d'' - 2 alpha phi' - beta^2 phi - n . (Jdot v)
 
@@ -292,7 +299,7 @@ def acceleration(w, geo, ptr, wall, lf):
             n0 * r[0] + n1 * r[1] + n2 * r[2] + m0 * r[3] + m1 * r[4] + m2 * r[5]
         )
         dphi += jn[j] * v[j]
-    d, dd, ddd = wall
+    d, dd, ddd = _wall(t, geo[WALL], geo[WALL + 1], geo[WALL + 2], geo[WALL + 3], geo[WALL + 4])
     phi = n0 * p0 + n1 * p1 + n2 * p2 - d
     dphi -= dd
     b = ddd - 2.0 * geo[ALPHA] * dphi - geo[BB] * phi - ndrift
@@ -319,16 +326,16 @@ def acceleration(w, geo, ptr, wall, lf):
 
 
 @njit(cache=True)
-def next_stage(w, s, c, idx, par, drv, geo, ptr, wall, lf):
-    """:func:`acceleration` of stage s - 1, then :func:`stage` s: one call per evaluation."""
-    acceleration(w, geo, ptr, wall, lf)
+def next_stage(w, s, c, idx, par, drv, geo, ptr, t, lf):
+    """:func:`acceleration` of stage s - 1 (at time t), then :func:`stage` s: one call each."""
+    acceleration(w, geo, ptr, t, lf)
     return stage(w, s, c, w[ACC], w.shape[1] // 2, idx, par, drv)
 
 
 @njit(cache=True)
-def last_stage(w, h6, geo, ptr, wall, lf):
-    """:func:`acceleration` of stage 3, then :func:`finish`: the step's end state in ``w[X]``."""
-    acceleration(w, geo, ptr, wall, lf)
+def last_stage(w, h6, geo, ptr, t, lf):
+    """:func:`acceleration` of stage 3 (at t), then :func:`finish`: the end state in ``w[X]``."""
+    acceleration(w, geo, ptr, t, lf)
     finish(w, w[ACC], w.shape[1] // 2, h6)
 
 
@@ -377,5 +384,5 @@ def warm_up(idx, par, drv, geo, ptr) -> None:
     w, a, lf = work_array(nq), np.zeros(nq), factor_array(nq)
     d = drv.copy()
     stage(w, 0, 0.0, a, nq, idx, par, d)
-    next_stage(w, 1, 0.0, idx, par, d, geo, ptr, (0.0, 0.0, 0.0), lf)
-    last_stage(w, 0.0, geo, ptr, (0.0, 0.0, 0.0), lf)
+    next_stage(w, 1, 0.0, idx, par, d, geo, ptr, 0.0, lf)
+    last_stage(w, 0.0, geo, ptr, 0.0, lf)
