@@ -11,6 +11,7 @@ the two can be compared number for number:
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 import gc
 import json
 import math
@@ -313,6 +314,23 @@ class ClosedLoop(SimulationCore):
         return sorted(ev, key=lambda e: e.t)
 
 
+@contextmanager
+def collector_paused():
+    """
+    Switch Python's cyclic collector off for a block; back as it was after, also on an error.
+
+    For loops that make no reference cycles (``test_simulation.py``): ``simulate``'s, and the
+    realtime stepping of the ROS simulator, which collects in its time to spare instead.
+    """
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if collecting:
+            gc.enable()
+
+
 def simulate(
     cfg: ArmConfig,
     kind: str,
@@ -335,9 +353,7 @@ def simulate(
     rec = Recorder(cfg.n, steps)
     t_wall = time.perf_counter()
     aborted = None
-    collecting = gc.isenabled()
-    gc.disable()
-    try:
+    with collector_paused():
         for k in range(steps):
             t, meas, refs = loop.observe(k)
             u = [c.step(m, r, t) for c, m, r in zip(loop.controllers, meas, refs)]
@@ -348,9 +364,6 @@ def simulate(
                 break
             if progress is not None and k % 250 == 0:
                 progress(t, duration)
-    finally:
-        if collecting:
-            gc.enable()
     wall = time.perf_counter() - t_wall
     counters = {
         "control_steps": rec.k,

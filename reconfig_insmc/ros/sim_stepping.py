@@ -18,6 +18,7 @@ from collections import deque
 import numpy as np
 
 from reconfig_insmc.core.plant import PlantEvent, SimulationAborted
+from reconfig_insmc.core.simulation import collector_paused
 
 
 class Stepper:
@@ -373,14 +374,8 @@ class Realtime(Stepper):
         """
         start = time.perf_counter() + LEAD_IN_S - k * self.sim.core.h
         self.off_schedule_s += LEAD_IN_S
-        gc_was_enabled = gc.isenabled()
-        gc.disable()  # the collector runs in the time to spare before a tick (_collect)
-        try:
-            with self.steal:
-                out = self._run(k, steps, start)
-        finally:
-            if gc_was_enabled:
-                gc.enable()
+        with collector_paused(), self.steal:  # it collects in the time to spare (_collect)
+            out = self._run(k, steps, start)
         return (*out, self.stats())
 
     def _run(self, k: int, steps: int, start: float):
