@@ -258,6 +258,8 @@ class Plant:
     def _geometry(self) -> np.ndarray:
         """Return the constants of plant_kernel.acceleration (the end effector's offset, ...)."""
         kn = self._kernel
+        if self.model.nq != self.model.nv:  # every joint revolute: q and v index alike
+            raise RuntimeError("the compiled plant needs nq == nv (revolute joints only)")
         frame = self.model.frames[self.arm.ee_frame]
         geo = np.zeros(kn.SUPPORT + self.nq)
         geo[kn.TF:kn.TF + 3] = frame.placement.translation
