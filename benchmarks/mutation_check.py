@@ -718,7 +718,7 @@ def run_tests(
         AMENT_PREFIX_PATH=env.get("AMENT_PREFIX_PATH", sys.prefix),
         MPLBACKEND="Agg",
         # the mutants are of the plain-Python plant; test_plant_kernel holds the compiled
-        # path to it bit for bit
+        # path to it (and builds compiled plants itself for the group "kernel")
         RECONFIG_INSMC_COMPILED="0",
     )
     cmd = [
