@@ -602,7 +602,7 @@ MUTANTS = [
        "p0 = op[0] + rt[0, 0] * t0 + rt[1, 0] * t1 + rt[2, 0] * t2",
        "p0 = op[0] + rt[0, 0] * t0 + rt[0, 1] * t1 + rt[0, 2] * t2"),
     _m("plant kernel: flip the Cholesky update", KERNEL, "kernel",
-       "s -= lf[i, k] * af[k]", "s += lf[i, k] * af[k]"),
+       "s -= lf[i, k] * x[k]", "s += lf[i, k] * x[k]"),
     _m("plant kernel: M's lower triangle for its upper", KERNEL, "kernel",
        "s = mt[i, j]", "s = mt[j, i]",
        equivalent="M is symmetric: Pinocchio's computeAllTerms fills both triangles"),

@@ -397,11 +397,16 @@ class Plant:
         a = self._w[kn.ACC, :nq].copy()
         if not report:
             return a, 0.0, None, None, None, None
+        return (a, *self._compiled_report(self._taus()))
+
+    def _compiled_report(self, taus: list) -> tuple:
+        """(lambda, taus, p_ee, phi, phi') of plant_kernel.acceleration's last solve."""
         if not self.constrained:
-            return a, 0.0, self._taus(), None, None, None
-        rep = self._lf[nq]
-        return (a, float(rep[kn.LAM]), self._taus(), rep[kn.PEE:kn.PEE + 3].copy(),
-                float(rep[kn.PHI]), float(rep[kn.DPHI]))
+            return 0.0, taus, None, None, None
+        kn = self._kernel
+        rep = self._lf[self.nq]
+        return (float(rep[kn.LAM]), taus, rep[kn.PEE:kn.PEE + 3].copy(), float(rep[kn.PHI]),
+                float(rep[kn.DPHI]))
 
     def _taus(self) -> list:
         """Return the drive torques tau_fc (N m) of the last evaluation."""
@@ -605,25 +610,15 @@ class Plant:
             code, dth = stage(w, 0, 0.0, zeros, nq, idx, par, drv)
             if code:
                 self._overload(code, dth)
-            terms(model, data, q, v)
             if first is None:
                 taus = drv[:, 0].tolist()
-            code, dth = next_stage(w, 1, hh, idx, par, drv, geo, ptr, t, lf)
-            if first is None:
-                rep = lf[nq]
-                first = (float(rep[kn.LAM]), taus, rep[kn.PEE:kn.PEE + 3].copy(),
-                         float(rep[kn.PHI]), float(rep[kn.DPHI])) if self.constrained else (
-                             0.0, taus, None, None, None)
-            if code:
-                self._overload(code, dth)
-            terms(model, data, q, v)
-            code, dth = next_stage(w, 2, hh, idx, par, drv, geo, ptr, t + hh, lf)
-            if code:
-                self._overload(code, dth)
-            terms(model, data, q, v)
-            code, dth = next_stage(w, 3, h, idx, par, drv, geo, ptr, t + hh, lf)
-            if code:
-                self._overload(code, dth)
+            for s, c, ts in ((1, hh, t), (2, hh, t + hh), (3, h, t + hh)):  # solve s - 1 at ts
+                terms(model, data, q, v)
+                code, dth = next_stage(w, s, c, idx, par, drv, geo, ptr, ts, lf)
+                if first is None:  # the first evaluation's report, solved in that call
+                    first = self._compiled_report(taus)
+                if code:
+                    self._overload(code, dth)
             terms(model, data, q, v)
             last_stage(w, h6, geo, ptr, t + h, lf)
             self.plant_steps += 1

@@ -214,6 +214,21 @@ def _at(typingctx, address):
 
 
 @njit(cache=True, error_model="numpy")
+def _cholesky_solve(lf, nq, x):
+    """Solve L L^T x = b in place (b given in x; L: the lower factor in ``lf``)."""
+    for i in range(nq):  # forward substitution: L z = b
+        s = x[i]
+        for k in range(i):
+            s -= lf[i, k] * x[k]
+        x[i] = s / lf[i, i]
+    for i in range(nq - 1, -1, -1):  # back substitution: L^T x = z
+        s = x[i]
+        for k in range(i + 1, nq):
+            s -= lf[k, i] * x[k]
+        x[i] = s / lf[i, i]
+
+
+@njit(cache=True, error_model="numpy")
 def acceleration(w, geo, ptr, t, lf):
     """
     Solve the constrained forward dynamics at ``w[XS]``, after a computeAllTerms there.
@@ -256,16 +271,9 @@ def acceleration(w, geo, ptr, t, lf):
             for k in range(j):
                 s -= lf[i, k] * lf[j, k]
             lf[i, j] = s / d
-    for i in range(nq):  # forward substitution: L z = Q - nle
-        s = gen[i] - nle[i]
-        for k in range(i):
-            s -= lf[i, k] * af[k]
-        af[i] = s / lf[i, i]
-    for i in range(nq - 1, -1, -1):  # back substitution: L^T a = z
-        s = af[i]
-        for k in range(i + 1, nq):
-            s -= lf[k, i] * af[k]
-        af[i] = s / lf[i, i]
+    for i in range(nq):
+        af[i] = gen[i] - nle[i]
+    _cholesky_solve(lf, nq, af)  # M a_free = Q - nle
     if geo[CONSTRAINED] == 0.0:
         for i in range(nq):
             acc[i] = af[i]
@@ -303,16 +311,9 @@ def acceleration(w, geo, ptr, t, lf):
     phi = n0 * p0 + n1 * p1 + n2 * p2 - d
     dphi -= dd
     b = ddd - 2.0 * geo[ALPHA] * dphi - geo[BB] * phi - ndrift
-    for i in range(nq):  # M y = Jn^T
-        s = jn[i]
-        for k in range(i):
-            s -= lf[i, k] * y[k]
-        y[i] = s / lf[i, i]
-    for i in range(nq - 1, -1, -1):
-        s = y[i]
-        for k in range(i + 1, nq):
-            s -= lf[k, i] * y[k]
-        y[i] = s / lf[i, i]
+    for i in range(nq):
+        y[i] = jn[i]
+    _cholesky_solve(lf, nq, y)  # M y = Jn^T
     jy = ja = 0.0
     for i in range(nq):
         jy += jn[i] * y[i]
@@ -380,7 +381,7 @@ def warm_up(idx, par, drv, geo, ptr) -> None:
     cache: at the plant's construction, not in the first step of a run. The plant's data must
     hold a ``computeAllTerms`` of some state (M positive definite).
     """
-    nq = (geo.shape[0] - SUPPORT)
+    nq = geo.shape[0] - SUPPORT
     w, a, lf = work_array(nq), np.zeros(nq), factor_array(nq)
     d = drv.copy()
     stage(w, 0, 0.0, a, nq, idx, par, d)
