@@ -164,6 +164,8 @@ def ros_run(
         "latency_max_us",
         "missed_deadlines",
         "overruns",
+        "start_late_p50_us",
+        "start_late_p99_us",
         "cpu_steal_pct",
     ):
         if k in ros:
@@ -258,7 +260,9 @@ def table(res: dict) -> str:
                 f"realtime A, {label}: latency p50 {fmt(rt.get('latency_p50_us'), '.0f')} us; "
                 f"{fmt(rt.get('missed_deadlines'), 'd')} of {rt['steps'] * rt['modules']} "
                 f"commands missed their deadline, {fmt(rt.get('overruns'), 'd')} of "
-                f"{rt['steps']} steps overran; the hypervisor took "
+                f"{rt['steps']} steps overran; steps started "
+                f"{fmt(rt.get('start_late_p50_us'), '.0f')} us after their tick at the median, "
+                f"{fmt(rt.get('start_late_p99_us'), '.0f')} us at p99; the hypervisor took "
                 f"{fmt(rt.get('cpu_steal_pct'), '.1f')} % of the CPUs' time meanwhile (steal)"
             )
     steal = []

@@ -204,13 +204,16 @@ class Supervisor:
         extra_env: dict | None = None,
     ) -> Proc:
         """
-        Start node ``module`` (``python -m reconfig_insmc.ros.<module> --ros-args ...``).
+        Start node ``module`` (``python -P -m reconfig_insmc.ros.<module> --ros-args ...``).
 
         Its output goes to ``logs/<label>.log``; ``target`` replaces the ``-m ...`` part
         (benchmarks run nodes under cProfile), ``extra_env`` adds variables.
         """
         target = target or ["-m", f"reconfig_insmc.ros.{module}"]
-        cmd = [sys.executable, *target, "--ros-args", *ros_args]
+        # -P: "-m" would put the working directory first on sys.path, so that a checkout there
+        # (another version of this package) would run the nodes instead of this runner's own
+        safe = ["-P"] if target[0] == "-m" and sys.version_info >= (3, 11) else []
+        cmd = [sys.executable, *safe, *target, "--ros-args", *ros_args]
         env = {**self.env, **(extra_env or {})}
         log = self.logdir / f"{label}.log"
         fh = open(log, "w")

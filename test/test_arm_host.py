@@ -198,6 +198,34 @@ def test_one_process_module_nodes_subscribe_only_to_their_namespace(host_graph):
         }
 
 
+def test_the_runner_starts_its_own_nodes_whatever_the_working_directory_holds(
+    tmp_path, monkeypatch
+):
+    """
+    A node process runs this package's node, not one of a checkout in the working directory.
+
+    ``python -m`` puts the working directory first on ``sys.path``: a run started inside
+    another version's checkout would run that version's nodes (an A/B of two trees then
+    measures one of them twice). The runner starts them with ``-P``.
+    """
+    decoy = tmp_path / "reconfig_insmc" / "ros"
+    decoy.mkdir(parents=True)
+    for d in (decoy.parent, decoy):
+        (d / "__init__.py").write_text("")
+    (decoy / "arm_host.py").write_text("print('the decoy ran')\n")
+    monkeypatch.chdir(tmp_path)
+    sup = Supervisor(ros_environment(system.free_domain()), tmp_path / "logs")
+    try:
+        proc = sup.start("arm_host", "simulator", "arm_host", [])
+        assert proc.popen.wait(timeout=60) == 2  # the real arm_host: a usage error, no plan
+    finally:
+        sup.stop_all()
+    for th in proc.threads:
+        th.join(timeout=10)
+    log = proc.log.read_text()
+    assert "the decoy ran" not in log and "usage: arm_host" in log, log
+
+
 def _host(args, tmp_path):
     env = ros_environment(system.free_domain())
     return subprocess.run(

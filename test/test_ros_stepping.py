@@ -241,7 +241,10 @@ class _StepSim:
         self.cmd_stamp, self.cmd_wall = [-1, -1], [0.0, 0.0]
         self.cmd_u, self.cmd_prev_u, self.held_u = [0.0, 0.0], [0.0, 0.0], {}
         self.shares_executor = True
-        self.ex = types.SimpleNamespace(spin_once=lambda timeout_sec=None: None)
+        self.log: list = []  # what the stepper did, in order: (what, step, detail)
+        self.ex = types.SimpleNamespace(
+            spin_once=lambda timeout_sec=None: self.log.append(("spin", self.k, timeout_sec))
+        )
         self.idle_calls: list = []  # (step, deadline) of every idle() call
         self.k = -1  # the last step published
 
@@ -255,14 +258,22 @@ class _StepSim:
 
     def idle(self, deadline):
         self.idle_calls.append((self.k, deadline))
+        self.log.append(("idle", self.k, deadline))
         return False
 
-    def publish_step(self, k_ns, meas, refs, ahead=True):
+    def publish_step(self, k_ns, meas, refs, ahead=True, clock=True):
         import time
 
         self.k = k_ns // 10**6
+        self.log.append(("states", self.k, clock))
         self.cmd_stamp[:] = [k_ns, k_ns]
         self.cmd_wall[:] = [time.perf_counter()] * 2
+
+    def publish_clock(self, k_ns):
+        if (k_ns // 10**6) % 10:
+            return False
+        self.log.append(("clock", k_ns // 10**6, None))
+        return True
 
     def spin_until(self, done, deadline, clock=None, step=False):
         import time
@@ -274,10 +285,11 @@ class _StepSim:
         return True
 
     def publish_outputs(self, *a, **kw):
-        pass
+        self.log.append(("outputs", self.k, None))
 
     def send_ahead(self, j):
-        pass
+        self.log.append(("ahead", j, None))
+        return 2 if j % 100 == 0 else 0  # a chunk for each module every 100 steps
 
     def progress(self, k, steps, last):
         pass
@@ -312,12 +324,84 @@ def test_realtime_in_one_process_gives_the_spare_time_callbacks_a_turn_at_least_
         assert unbounded == [] and len(set(during)) >= steps - 2
 
 
+def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its_callbacks_first():
+    """
+    In one process ``/clock`` goes out after the step's commands, not with its states.
+
+    The modules' callbacks of that clock (one per module) and of the step's reference chunks
+    then run at once, after the outputs and before the recorder's turn (``idle``): queued, they
+    would run before the next step's states and hold up its commands (docs/benchmarks.md,
+    finding 14).
+    """
+    sim = _StepSim(0.0)
+    steps = 210
+    k, reason, _ = Realtime(sim)._run(0, steps, __import__("time").perf_counter())
+    assert (k, reason) == (steps, "end")
+    log = sim.log
+    starts = [i for i, e in enumerate(log) if e[0] == "states"] + [len(log)]
+    assert len(starts) == steps + 1
+    for k in range(steps):
+        step = log[starts[k]:starts[k + 1]]
+        assert step[0] == ("states", k, False)  # the states without the clock
+        kinds = [e[0] for e in step]
+        quick = [i for i, e in enumerate(step) if e[0] == "spin" and e[2] == 0.0]
+        owed = 2 * (k % 10 == 0) + 2 * (k + 1 < steps and (k + 1) % 100 == 0)
+        assert len(quick) == owed, (k, step)
+        if k % 10 == 0:
+            assert kinds.index("clock") < kinds.index("outputs")
+        else:
+            assert "clock" not in kinds
+        if owed:  # right after the outputs and the reference ahead, before the recorder
+            assert kinds.index("ahead") < quick[0] and quick == list(
+                range(quick[0], quick[0] + owed)
+            )
+            assert "idle" not in kinds[: quick[0]]
+
+
+def test_realtime_reports_how_late_its_steps_started():
+    """``start_late_*``: from each tick to its states going out; a slow step delays the next."""
+    fast, slow = Realtime(_StepSim(0.0)), Realtime(_StepSim(1.3e-3))
+    for rt in (fast, slow):
+        rt._run(0, 40, __import__("time").perf_counter() + 2e-3)
+    assert len(fast.start_late) == len(slow.start_late) == 40
+    f, s = fast.stats(), slow.stats()
+    assert 0.0 <= f["start_late_p50_us"] < 200.0  # on time: the tick, then the states
+    assert s["start_late_p50_us"] > 200.0  # each step 0.3 ms past its period: late, re-anchored
+    assert f["start_late_p99_us"] >= f["start_late_p50_us"]
+
+
+@pytest.mark.parametrize(
+    "count,spare_s,collected",
+    [
+        ((10, 0, 0), 1e-3, None),  # the young generation not due
+        ((700, 3, 0), 1e-4, 0),  # the young one only
+        ((700, 10, 0), 1e-4, 0),  # the middle one due, but no gap for it
+        ((700, 10, 0), 8e-4, 1),  # ... and now a gap
+        ((700, 40, 0), 1e-4, 1),  # due four times over: now, gap or not
+    ],
+)
+def test_realtime_collects_the_middle_generation_only_in_a_gap_for_it(
+    monkeypatch, count, spare_s, collected
+):
+    """``_collect``: the young generation when due, the middle one when due and there is time."""
+    from reconfig_insmc.ros import sim_stepping
+
+    calls = []
+    fake = types.SimpleNamespace(get_count=lambda: count, collect=calls.append)
+    monkeypatch.setattr(sim_stepping, "gc", fake)
+    monkeypatch.setattr(sim_stepping, "_GC_YOUNG", 700)
+    monkeypatch.setattr(sim_stepping, "_GC_MIDDLE", 10)
+    sim_stepping._collect(spare_s)
+    assert calls == ([] if collected is None else [collected])
+
+
 def test_the_clock_goes_out_after_the_steps_states():
     """
-    ``/clock`` follows the states of its step.
+    ``/clock`` follows the states of its step, or goes out alone (``publish_clock``).
 
-    In one process a module's clock callback then comes after its command, not between its
-    state and its command.
+    A module's clock callback then comes after its state's. In one process, where the
+    simulator's own command callbacks would also come after it, the realtime stepper sends the
+    clock after the commands.
     """
     import types
 
@@ -344,10 +428,18 @@ def test_the_clock_goes_out_after_the_steps_states():
         count=lambda topic: sent.append("count " + topic),
         send_ahead=lambda j: sent.append("ahead"),
     )
+    sim.publish_clock = lambda k_ns: PlantSimulator.publish_clock(sim, k_ns)
     PlantSimulator.publish_step(sim, 20 * 10**6, meas, [], ahead=False)
     published = [s for s in sent if not s.startswith("count")]
     assert published == ["state1", "state2", "clock"], sent
     assert "count " + interfaces.CLOCK in sent
+    sent.clear()  # without the clock (one process: the caller sends it after the commands)
+    PlantSimulator.publish_step(sim, 30 * 10**6, meas, [], ahead=False, clock=False)
+    assert [s for s in sent if not s.startswith("count")] == ["state1", "state2"]
+    assert [PlantSimulator.publish_clock(sim, k * 10**6) for k in (39, 40, 41)] == [
+        False, True, False
+    ]
+    assert sent[-2:] == ["clock", "count " + interfaces.CLOCK]
     sent.clear()
     PlantSimulator.publish_step(sim, 21 * 10**6, meas, [], ahead=True)  # no clock at step 21
     assert [s for s in sent if not s.startswith("count")] == ["state1", "state2", "ahead"]

@@ -42,8 +42,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Union
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
+from reconfig_insmc.bag.fast_writer import FastWriter
 from reconfig_insmc.bag.mcap_common import (
     BAG_INFO_KEY,
     dump_yaml,
@@ -270,7 +271,7 @@ class Rosbag2McapWriter:
             raise McapIOError(f"{self.path}: cannot create recording: {exc}") from None
 
         self._lock = threading.RLock()
-        self._writer = Writer(
+        self._writer = FastWriter(
             self._sink,  # type: ignore[arg-type]
             chunk_size=int(chunk_size),
             compression=compression_type,

@@ -498,14 +498,17 @@ class PlantSimulator(Node):
         """Count ``n`` messages sent on ``topic`` (``/run_status`` announces the counts)."""
         self.counts[topic] = self.counts.get(topic, 0) + n
 
-    def publish_step(self, k_ns: int, meas, refs, ahead: bool = True) -> None:
+    def publish_step(
+        self, k_ns: int, meas, refs, ahead: bool = True, clock: bool = True
+    ) -> None:
         """
         Publish step k's states and clock; then compute and send the reference ahead.
 
         The states go out serialized (:mod:`reconfig_insmc.ros.cdr`): one message per module.
         The reference chunks due go first only when step k's own sample has not gone out yet
         (an episode's first step); otherwise after the states (:meth:`send_ahead`), while the
-        modules compute, or not at all if not ``ahead`` (the caller sends them later).
+        modules compute, or not at all if not ``ahead`` (the caller sends them later). Not
+        ``clock``: the caller publishes the clock later (:meth:`publish_clock`).
         """
         k = k_ns // self.core.period_ns
         j = k - self.episodes.k0
@@ -517,23 +520,38 @@ class PlantSimulator(Node):
             pubs[i].publish(layouts[i].pack(k_ns, m.q, m.theta_m, m.dq, m.dtheta_m))
         for t in self._state_topics:
             self.count(t)
-        if k % self._clock_every == 0:  # after the states: a module's clock callback (its
-            self.pub_clock.publish(self._clock.pack(k_ns))  # TimeSource) then comes after
-            self.count(interfaces.CLOCK)  # its command, not before (in one process)
+        if clock:  # after the states: a module's clock callback (its TimeSource) then comes
+            self.publish_clock(k_ns)  # after its state's, not before
         if ahead and not first:
             self.send_ahead(j)
 
-    def send_ahead(self, j: int) -> None:
-        """Compute the reference up to two chunks past step j of the episode; send what is due."""
+    def publish_clock(self, k_ns: int) -> bool:
+        """Publish ``/clock`` = t_k if step k is one of ``clock_rate_hz``'s; return whether."""
+        if (k_ns // self.core.period_ns) % self._clock_every:
+            return False
+        self.pub_clock.publish(self._clock.pack(k_ns))
+        self.count(interfaces.CLOCK)
+        return True
+
+    def send_ahead(self, j: int) -> int:
+        """
+        Compute the reference up to two chunks past step j of the episode; send what is due.
+
+        Return the number of chunk messages sent.
+        """
         self.ahead.ahead(min(j + 2 * self.chunks.n, self.chunks.steps))
         if j % self.chunks.n == 0:
-            self.send_chunks(j)
+            return self.send_chunks(j)
+        return 0
 
-    def send_chunks(self, j: int) -> None:
-        """Send every module the reference chunks due before step j of the episode."""
+    def send_chunks(self, j: int) -> int:
+        """Send every module the reference chunks due before step j; return how many went."""
+        sent = 0
         for j0, j1 in self.chunks.due(j):
             for i in range(len(self.names)):
                 self._send_chunk(i, j0, j1)
+                sent += 1
+        return sent
 
     def restart_reference(self, i: int, j: int) -> None:
         """Start module i's reference again at step j of the episode, and send it from there."""

@@ -326,6 +326,7 @@ class Realtime(Stepper):
     def __init__(self, sim):
         super().__init__(sim)
         self.pub_wall: dict[int, float] = {}  # step stamp -> wall time its state went out
+        self.start_late: list[float] = []  # per step: its states went out this long after its tick
         self.latency_by_name: dict[str, list] = {}
         self.missed: dict[str, int] = {}
         self.overruns = 0
@@ -402,11 +403,12 @@ class Realtime(Stepper):
         spin_once, idle = sim.ex.spin_once, sim.idle
         later: deque = deque()  # shared: work that can wait for spare time (_spare)
         behind = 0  # shared: steps since idle() last ran every callback that was due
+        owed = 0  # shared: the other nodes' callbacks of messages this step sent them
         while k < steps:
             tick = start + k * h
             now = time.perf_counter()
             if now < tick:
-                _collect()
+                _collect(tick - now)
                 now = time.perf_counter()
             if shared:
                 behind += 1
@@ -445,9 +447,10 @@ class Realtime(Stepper):
                     tick += passed * h
             k_ns = k * core.period_ns
             t, meas, refs = core.observe(k - k0)
-            self.pub_wall[k_ns] = time.perf_counter()
+            self.pub_wall[k_ns] = sent = time.perf_counter()
+            self.start_late.append(sent - tick)
             self.pub_wall.pop(k_ns - 1000 * core.period_ns, None)
-            sim.publish_step(k_ns, meas, refs, ahead=not shared)
+            sim.publish_step(k_ns, meas, refs, ahead=not shared, clock=not shared)
             if pending is not None:
                 sim.publish_outputs(*pending)
                 pending = None
@@ -457,6 +460,9 @@ class Realtime(Stepper):
                 lambda: all(s == k_ns for s in stamps), deadline, time.perf_counter, step=True
             )
             now = time.perf_counter()
+            owed = 0  # what was queued before the states has run
+            if shared and sim.publish_clock(k_ns):  # after the commands: the modules' clock
+                owed = n  # callbacks, queued after their states, would run before them
             for i in range(n):
                 late = shared and stamps[i] == k_ns and sim.cmd_wall[i] > deadline
                 if stamps[i] != k_ns or late:  # step k integrates with an older command
@@ -485,7 +491,10 @@ class Realtime(Stepper):
                 sim.publish_outputs(*pending, later=later.append)
                 pending = None
                 if k + 1 < steps:  # one row a step, and a chunk every 100: not deferred, or
-                    sim.send_ahead(k + 1 - k0)  # a backlog makes a step compute many at once
+                    owed += sim.send_ahead(k + 1 - k0)  # a backlog makes a step compute many
+                while owed:  # the modules' callbacks of this step's clock and chunks: before
+                    owed -= 1  # the recorder's, or the next states would queue behind them
+                    spin_once(timeout_sec=0.0)
             sim.episodes.flush()
             sim.progress(k, steps, last)
             k += 1
@@ -516,20 +525,33 @@ class Realtime(Stepper):
         for name, lat in self.latency_by_name.items():
             out.update(latency_stats(f"{name}.", lat, self.missed.get(name, 0)))
         out["overruns"] = self.overruns
+        if self.start_late:  # a late start shortens the commands' time to their deadline
+            late = np.array(self.start_late) * 1e6
+            out["start_late_p50_us"] = float(np.percentile(late, 50))
+            out["start_late_p99_us"] = float(np.percentile(late, 99))
         out["off_schedule_wall_time_s"] = self.off_schedule_s
         if self.steal.pct is not None:  # the CPU time the hypervisor took from this machine
             out["cpu_steal_pct"] = self.steal.pct
         return out
 
 
-def _collect() -> None:
-    """Collect the young generations if due (the oldest waits until the run is over)."""
+def _collect(spare_s: float) -> None:
+    """
+    Collect the young generations if due (the oldest waits until the run is over).
+
+    ``spare_s``: the time to the next tick (s). The middle generation, which takes several
+    hundred microseconds in a node process, waits for a gap of ``_GC_MIDDLE_NEEDS_S``, or until
+    it is due four times over.
+    """
     young, middle, _ = gc.get_count()
     if young >= _GC_YOUNG:
-        gc.collect(1 if middle >= _GC_MIDDLE else 0)
+        due = middle >= _GC_MIDDLE and (spare_s >= _GC_MIDDLE_NEEDS_S or middle >= 4 * _GC_MIDDLE)
+        gc.collect(1 if due else 0)
 
 
 _GC_YOUNG, _GC_MIDDLE = gc.get_threshold()[:2]
+#: the spare time before a tick that a collection of the middle generation waits for (s)
+_GC_MIDDLE_NEEDS_S = 6e-4
 #: realtime: the first tick of an episode is this far ahead of its start (s)
 LEAD_IN_S = 0.05
 #: the spare time before a tick that a piece of deferred work needs to start (s)
