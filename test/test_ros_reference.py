@@ -40,6 +40,63 @@ def test_samples_ahead_equal_the_inprocess_run(config):
             assert np.array_equal(np.asarray(row1[key]), np.asarray(row2[key])), (k, key)
 
 
+def test_the_knot_intervals_computed_in_spare_time_give_the_same_samples():
+    """
+    ``ahead(end, intervals)`` stops before the IK's knot intervals beyond its allowance.
+
+    The realtime stepper in one process computes them in spare time, toward three chunks
+    ahead (``PlantSimulator.reference_in_spare_time``), and the rest of the rows a step: the
+    samples, their order of computation aside, are those of the plain run bit for bit.
+    """
+    from reconfig_insmc.core.simulation import REFERENCE_KNOT_STEPS
+
+    cfg = load_arm_config("a")
+    plain = SimulationCore(cfg)
+    clear_shared_tracks()
+    core = SimulationCore(cfg, share_reference=True)
+    ahead, track = ReferenceAhead(core), core.track
+    ahead.ahead(5)
+    assert track.next == 5 and not track.next_starts_interval()
+    ahead.ahead(10 ** 6, intervals=0)  # the cheap rows only: up to the next knot
+    assert track.next == REFERENCE_KNOT_STEPS and track.next_starts_interval()
+    ahead.ahead(10 ** 6, intervals=2)  # two knot intervals, and their rows
+    assert track.next == 3 * REFERENCE_KNOT_STEPS and track.next_starts_interval()
+    assert ahead.behind(track.next + 1) and not ahead.behind(track.next)
+    ahead.ahead(3 * REFERENCE_KNOT_STEPS + 4, intervals=1)  # bounded by end too
+    assert track.next == 3 * REFERENCE_KNOT_STEPS + 4
+    for k in range(300):
+        if k % 7 == 0:
+            ahead.ahead(k + 300, intervals=1)
+        _, _, r1 = plain.observe(k)
+        assert [ahead.sample(k, i) for i in range(cfg.n)] == [
+            (r.position, r.velocity, r.acceleration) for r in r1
+        ], k
+
+
+def test_the_simulator_computes_one_knot_interval_per_turn_of_spare_time():
+    """``reference_in_spare_time``: one knot interval a call, toward three chunks ahead."""
+    import types
+
+    from reconfig_insmc.core.simulation import REFERENCE_KNOT_STEPS
+    from reconfig_insmc.ros.plant_simulator import PlantSimulator
+
+    clear_shared_tracks()
+    core = SimulationCore(load_arm_config("a"), share_reference=True)
+    n = REFERENCE_CHUNK_STEPS
+    sim = types.SimpleNamespace(
+        ahead=ReferenceAhead(core), chunks=types.SimpleNamespace(n=n, steps=10 * n)
+    )
+    m, first = REFERENCE_KNOT_STEPS, core.track.next
+    assert PlantSimulator.reference_in_spare_time(sim, 0)  # rows are left
+    # the cheap rows before the next knot, then that knot's interval, and no further
+    assert core.track.next == -(-first // m) * m + m
+    seen = [core.track.next]
+    while PlantSimulator.reference_in_spare_time(sim, 0):
+        seen.append(core.track.next)
+    seen.append(core.track.next)
+    assert seen[-1] == 3 * n and all(b - a == m for a, b in zip(seen, seen[1:]))
+
+
 def test_chunks_cover_every_step_once_two_chunks_ahead():
     cfg = load_arm_config("a")
     core = SimulationCore(cfg, share_reference=True)

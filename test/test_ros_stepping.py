@@ -291,6 +291,10 @@ class _StepSim:
         self.log.append(("ahead", j, None))
         return 2 if j % 100 == 0 else 0  # a chunk for each module every 100 steps
 
+    def reference_in_spare_time(self, j, intervals=1):
+        self.log.append(("spare reference", j, intervals))
+        return False
+
     def progress(self, k, steps, last):
         pass
 
@@ -340,6 +344,7 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
     log = sim.log
     starts = [i for i, e in enumerate(log) if e[0] == "states"] + [len(log)]
     assert len(starts) == steps + 1
+    spared = 0
     for k in range(steps):
         step = log[starts[k]:starts[k + 1]]
         assert step[0] == ("states", k, False)  # the states without the clock
@@ -351,11 +356,15 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
             assert kinds.index("clock") < kinds.index("outputs")
         else:
             assert "clock" not in kinds
+        if ("spare reference", k + 1, 1) in step:  # the IK's knots ahead, in spare time
+            spared += 1
+            assert kinds.index("spare reference") > kinds.index("ahead")
         if owed:  # right after the outputs and the reference ahead, before the recorder
             assert kinds.index("ahead") < quick[0] and quick == list(
                 range(quick[0], quick[0] + owed)
             )
             assert "idle" not in kinds[: quick[0]]
+    assert spared > steps // 2  # a step of this fake leaves about a period to spare
 
 
 def test_realtime_reports_how_late_its_steps_started():

@@ -163,6 +163,10 @@ class ReferenceTrack:
             self.next += 1
         return rows[-1]
 
+    def next_starts_interval(self) -> bool:
+        """Whether the next row computed starts a knot interval (an IK solve, a few hundred us)."""
+        return not self._pending
+
     def _block_rows(self, k0: int) -> list[tuple]:
         """
         Return the knot interval from step k0 on: (y_r, dy_r, d2y_r) a step, arrays and lists.

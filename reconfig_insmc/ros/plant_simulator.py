@@ -544,6 +544,18 @@ class PlantSimulator(Node):
             return self.send_chunks(j)
         return 0
 
+    def reference_in_spare_time(self, j: int, intervals: int = 1) -> bool:
+        """
+        Compute the reference toward three chunks past step j, ``intervals`` knot intervals.
+
+        For the spare time before a tick: a row that starts a knot interval solves the IK (a
+        few hundred microseconds); computed here ahead of :meth:`send_ahead`'s two chunks, it
+        is not computed in a step. Return whether rows are left.
+        """
+        end = min(j + 3 * self.chunks.n, self.chunks.steps)
+        self.ahead.ahead(end, intervals)
+        return self.ahead.behind(end)
+
     def send_chunks(self, j: int) -> int:
         """Send every module the reference chunks due before step j; return how many went."""
         sent = 0

@@ -31,10 +31,28 @@ class ReferenceAhead:
             raise ValueError("the reference is sent ahead from a track that keeps its rows")
         self.track = core.track
 
-    def ahead(self, end: int) -> None:
-        """Compute the rows of the steps before ``end`` not computed yet."""
-        if end > self.track.next:
-            self.track.row(end - 1)
+    def ahead(self, end: int, intervals: int | None = None) -> None:
+        """
+        Compute the rows of the steps before ``end`` not computed yet.
+
+        ``intervals``: start at most this many knot intervals (each an IK solve, a few hundred
+        microseconds; the rows between are cheap); None: as many as it takes.
+        """
+        track = self.track
+        if intervals is None:
+            if end > track.next:
+                track.row(end - 1)
+            return
+        while track.next < end:
+            if track.next_starts_interval():
+                if intervals <= 0:
+                    return
+                intervals -= 1
+            track.row(track.next)
+
+    def behind(self, end: int) -> bool:
+        """Whether a row of the steps before ``end`` is still to be computed."""
+        return self.track.next < end
 
     def sample(self, j: int, i: int) -> tuple[float, float, float]:
         """Return module i's (position, velocity, acceleration) at step j of the episode."""

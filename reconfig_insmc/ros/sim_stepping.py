@@ -404,6 +404,7 @@ class Realtime(Stepper):
         later: deque = deque()  # shared: work that can wait for spare time (_spare)
         behind = 0  # shared: steps since idle() last ran every callback that was due
         owed = 0  # shared: the other nodes' callbacks of messages this step sent them
+        knots_left = shared  # shared: reference rows that solve the IK are left for spare time
         while k < steps:
             tick = start + k * h
             now = time.perf_counter()
@@ -423,7 +424,9 @@ class Realtime(Stepper):
                             pass  # the recorder wrote what the step sent
                         else:
                             behind = 0
-                            if later and tick - now > _LATER_NEEDS_S:
+                            if knots_left and tick - now > _KNOT_NEEDS_S:
+                                knots_left = sim.reference_in_spare_time(k - k0)
+                            elif later and tick - now > _LATER_NEEDS_S:
                                 later.popleft()()
                             else:
                                 spin_once(timeout_sec=tick - now - 2e-4)
@@ -491,7 +494,10 @@ class Realtime(Stepper):
                 sim.publish_outputs(*pending, later=later.append)
                 pending = None
                 if k + 1 < steps:  # one row a step, and a chunk every 100: not deferred, or
-                    owed += sim.send_ahead(k + 1 - k0)  # a backlog makes a step compute many
+                    # a backlog makes a step compute many; the rows that solve the IK (every
+                    # 10th) are computed ahead in spare time where it allows (knots_left)
+                    owed += sim.send_ahead(k + 1 - k0)
+                    knots_left = True
                 while owed:  # the modules' callbacks of this step's clock and chunks: before
                     owed -= 1  # the recorder's, or the next states would queue behind them
                     spin_once(timeout_sec=0.0)
@@ -556,6 +562,8 @@ _GC_MIDDLE_NEEDS_S = 6e-4
 LEAD_IN_S = 0.05
 #: the spare time before a tick that a piece of deferred work needs to start (s)
 _LATER_NEEDS_S = 3e-4
+#: ... that a knot interval of the reference (an IK solve, 0.2-0.4 ms) needs to start (s)
+_KNOT_NEEDS_S = 6e-4
 #: realtime in one process: steps without spare time after which the callbacks left for
 #: ``idle`` (the recorder's) run anyway, late as the step then is (about 12 messages a step)
 _IDLE_AT_LEAST_EVERY = 10
