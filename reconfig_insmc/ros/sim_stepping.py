@@ -13,6 +13,7 @@ from __future__ import annotations
 import gc
 import os
 import time
+from array import array
 from collections import deque
 
 import numpy as np
@@ -326,7 +327,8 @@ class Realtime(Stepper):
     def __init__(self, sim):
         super().__init__(sim)
         self.pub_wall: dict[int, float] = {}  # step stamp -> wall time its state went out
-        self.start_late: list[float] = []  # per step: its states went out this long after its tick
+        # per step: its states went out this long after its tick (s); 8 bytes a step
+        self.start_late = array("d")
         self.latency_by_name: dict[str, list] = {}
         self.missed: dict[str, int] = {}
         self.overruns = 0
@@ -532,7 +534,7 @@ class Realtime(Stepper):
             out.update(latency_stats(f"{name}.", lat, self.missed.get(name, 0)))
         out["overruns"] = self.overruns
         if self.start_late:  # a late start shortens the commands' time to their deadline
-            late = np.array(self.start_late) * 1e6
+            late = np.frombuffer(self.start_late, dtype=float) * 1e6
             out["start_late_p50_us"] = float(np.percentile(late, 50))
             out["start_late_p99_us"] = float(np.percentile(late, 99))
         out["off_schedule_wall_time_s"] = self.off_schedule_s
