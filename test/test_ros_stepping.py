@@ -367,6 +367,24 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
     assert spared > steps // 2  # a step of this fake leaves about a period to spare
 
 
+def test_realtime_latencies_are_kept_as_doubles_and_summarized_per_module_and_overall():
+    """8 bytes a command (an hour at 1 kHz: about 58 MB for A, not 230 MB of float objects)."""
+    from array import array
+
+    rt = Realtime(_Sim("reanchor"))
+    rt.pub_wall = {10: 1.0, 20: 2.0}
+    arrivals = (("joint1", 10, 1.0001), ("joint1", 20, 2.0003), ("joint2", 10, 1.0002))
+    for name, stamp, now in arrivals:
+        rt.on_command(name, stamp, now)
+    rt.on_command("joint2", 30, 3.0)  # a stamp whose state was not timed: no latency
+    assert all(type(v) is array and v.typecode == "d" for v in rt.latency_by_name.values())
+    st = rt.stats()
+    assert st["latency_p50_us"] == pytest.approx(200.0, abs=1e-6)
+    assert st["latency_max_us"] == pytest.approx(300.0, abs=1e-6)
+    assert st["joint1.latency_p50_us"] == pytest.approx(200.0, abs=1e-6)
+    assert st["joint2.latency_max_us"] == pytest.approx(200.0, abs=1e-6)
+
+
 def test_realtime_reports_how_late_its_steps_started():
     """``start_late_*``: from each tick to its states going out; a slow step delays the next."""
     fast, slow = Realtime(_StepSim(0.0)), Realtime(_StepSim(1.3e-3))

@@ -329,7 +329,7 @@ class Realtime(Stepper):
         self.pub_wall: dict[int, float] = {}  # step stamp -> wall time its state went out
         # per step: its states went out this long after its tick (s); 8 bytes a step
         self.start_late = array("d")
-        self.latency_by_name: dict[str, list] = {}
+        self.latency_by_name: dict[str, array] = {}  # per module, seconds: 8 bytes a command
         self.missed: dict[str, int] = {}
         self.overruns = 0
         self.policy = sim.p["realtime_overrun_policy"]
@@ -364,7 +364,7 @@ class Realtime(Stepper):
         """Note the state-to-command latency of a command (late commands included)."""
         sent = self.pub_wall.get(stamp)
         if sent is not None:
-            self.latency_by_name.setdefault(name, []).append(now - sent)
+            self.latency_by_name.setdefault(name, array("d")).append(now - sent)
 
     def run(self, k: int, steps: int):
         """
@@ -528,7 +528,9 @@ class Realtime(Stepper):
 
     def stats(self) -> dict:
         """Return latency percentiles, missed deadlines and overruns, overall and per module."""
-        every = sum(self.latency_by_name.values(), [])
+        every = array("d")
+        for lat in self.latency_by_name.values():
+            every.extend(lat)
         out = latency_stats("", every, sum(self.missed.values()))
         for name, lat in self.latency_by_name.items():
             out.update(latency_stats(f"{name}.", lat, self.missed.get(name, 0)))
@@ -624,7 +626,7 @@ class StealMeter:
         return 100.0 * self.steal_s / (self.wall_s * _NCPU)
 
 
-def latency_stats(prefix: str, latencies: list[float], missed: int) -> dict:
+def latency_stats(prefix: str, latencies, missed: int) -> dict:
     """Return p50/p99/max state-to-command latency (us) and missed deadlines, keys prefixed."""
     lat = np.array(latencies) * 1e6 if latencies else np.array([np.nan])
     return {
