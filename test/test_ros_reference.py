@@ -13,7 +13,11 @@ import pytest
 
 from reconfig_insmc.core.config import load_arm_config
 from reconfig_insmc.core.interfaces import REFERENCE_CHUNK_STEPS
-from reconfig_insmc.core.simulation import clear_shared_tracks, SimulationCore
+from reconfig_insmc.core.simulation import (
+    clear_shared_tracks,
+    REFERENCE_KNOT_STEPS,
+    SimulationCore,
+)
 from reconfig_insmc.ros.sim_reference import ReferenceAhead, ReferenceChunks
 
 
@@ -48,8 +52,6 @@ def test_the_knot_intervals_computed_in_spare_time_give_the_same_samples():
     ahead (``PlantSimulator.reference_in_spare_time``), and the rest of the rows a step: the
     samples, their order of computation aside, are those of the plain run bit for bit.
     """
-    from reconfig_insmc.core.simulation import REFERENCE_KNOT_STEPS
-
     cfg = load_arm_config("a")
     plain = SimulationCore(cfg)
     clear_shared_tracks()
@@ -77,7 +79,6 @@ def test_the_simulator_computes_one_knot_interval_per_turn_of_spare_time():
     """``reference_in_spare_time``: one knot interval a call, toward three chunks ahead."""
     import types
 
-    from reconfig_insmc.core.simulation import REFERENCE_KNOT_STEPS
     from reconfig_insmc.ros.plant_simulator import PlantSimulator
 
     clear_shared_tracks()
