@@ -251,3 +251,15 @@ def test_the_compiled_wall_is_the_configs():
         for t in np.linspace(0.0, 3.0 * c.ramp, 301):
             got = kn._wall(float(t), c.offset, c.amplitude, c.omega, c.phase, c.ramp)
             assert got == c.wall(float(t))
+
+
+def test_the_compiled_path_refuses_a_model_whose_q_and_v_index_differently():
+    """A joint with nq != nv (here a free flyer) would misplace the kernel's v indexes."""
+    import pinocchio as pin
+
+    plant = Plant(load_arm_config("a"))
+    assert plant.model.nq == plant.model.nv  # the shipped arms: revolute joints only
+    plant.model = pin.buildSampleModelHumanoidRandom()
+    assert plant.model.nq != plant.model.nv
+    with pytest.raises(RuntimeError, match="nq == nv"):
+        plant._geometry()

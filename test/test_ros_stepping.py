@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from reconfig_insmc.ros.plant_simulator import PlantSimulator  # noqa: E402
 from reconfig_insmc.ros.sim_assembly import RecorderMatching  # noqa: E402
 from reconfig_insmc.ros.sim_stepping import Realtime  # noqa: E402
 
@@ -97,6 +98,8 @@ class _Log:
 
 class _RestartSim:
     """A simulator whose spinning delivers, one per spin, the restarted node's announcements."""
+
+    take_module = PlantSimulator.take_module  # the simulator's own
 
     def __init__(self, announcements):
         from reconfig_insmc.ros.sim_assembly import ModuleSet
@@ -291,8 +294,8 @@ class _StepSim:
         self.log.append(("ahead", j, None))
         return 2 if j % 100 == 0 else 0  # a chunk for each module every 100 steps
 
-    def reference_in_spare_time(self, j, intervals=1):
-        self.log.append(("spare reference", j, intervals))
+    def reference_in_spare_time(self, j):
+        self.log.append(("spare reference", j, None))
         return False
 
     def progress(self, k, steps, last):
@@ -356,7 +359,7 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
             assert kinds.index("clock") < kinds.index("outputs")
         else:
             assert "clock" not in kinds
-        if ("spare reference", k + 1, 1) in step:  # the IK's knots ahead, in spare time
+        if ("spare reference", k + 1, None) in step:  # the IK's knots ahead, in spare time
             spared += 1
             assert kinds.index("spare reference") > kinds.index("ahead")
         if owed:  # right after the outputs and the reference ahead, before the recorder
@@ -537,6 +540,8 @@ def test_past_another_waits_deadline_the_executor_runs_what_is_due(shared, step)
 class _RejoinSim:
     """A simulator with joint2 lost at step 10 and a restarted node whose command is stamped."""
 
+    take_module = PlantSimulator.take_module  # the simulator's own
+
     def __init__(self, stamp_ns):
         self.names = ["joint1", "joint2"]
         self.cmd_stamp = [0, stamp_ns]
@@ -640,6 +645,8 @@ class _LockstepSim:
     ``spin_until`` delivers, for the state last published, joint1's command and (if it
     answers that step) joint2's; the plant records the torques it is given.
     """
+
+    take_module = PlantSimulator.take_module  # the simulator's own
 
     def __init__(self, first, steps=12):
         from reconfig_insmc.ros.sim_assembly import ModuleSet

@@ -447,13 +447,23 @@ class PlantSimulator(Node):
             f"{reason}",
         )
 
+    def take_module(self, name: str) -> None:
+        """
+        Take module ``name``'s node, as it is now, into the arm (an episode's start, a rejoin).
+
+        Its instance is the one running, and the recorder's match of its command topic is
+        watched anew, for the writer of a node restarted later.
+        """
+        self.modules.running[name] = self.modules.instance(name)
+        self.recorder_matching.watch(self.command_topic(name))
+
     def begin_episode(self, k: int, why: str) -> None:
         """Start an episode at step k with the arm just assembled and prepared."""
         ep = self.episodes.begin(k, self.cfg, self.names, self.core.period_ns, self.core.h, why)
         self._episode_serial = self.modules.serial
-        self.modules.running = {n: self.modules.instance(n) for n in self.names}
-        for n in self.names:  # for the writer of a node restarted in this episode
-            self.recorder_matching.watch(self.command_topic(n))
+        self.modules.running = {}
+        for n in self.names:
+            self.take_module(n)
         self.publish_description()
         self.chunks = ReferenceChunks(
             self.ahead, self.names, self.total_steps - k, self.core.period_ns
@@ -544,16 +554,16 @@ class PlantSimulator(Node):
             return self.send_chunks(j)
         return 0
 
-    def reference_in_spare_time(self, j: int, intervals: int = 1) -> bool:
+    def reference_in_spare_time(self, j: int) -> bool:
         """
-        Compute the reference toward three chunks past step j, ``intervals`` knot intervals.
+        Compute the reference toward three chunks past step j, one knot interval of it.
 
         For the spare time before a tick: a row that starts a knot interval solves the IK (a
         few hundred microseconds); computed here ahead of :meth:`send_ahead`'s two chunks, it
         is not computed in a step. Return whether rows are left.
         """
         end = min(j + 3 * self.chunks.n, self.chunks.steps)
-        self.ahead.ahead(end, intervals)
+        self.ahead.ahead(end, intervals=1)
         return self.ahead.behind(end)
 
     def send_chunks(self, j: int) -> int:

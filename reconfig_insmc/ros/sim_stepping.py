@@ -77,8 +77,7 @@ class Stepper:
         recent = behind is None or s >= k_ns - behind * sim.core.period_ns
         if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
             del sim.modules.lost[name]
-            sim.modules.running[name] = sim.modules.instance(name)
-            sim.recorder_matching.watch(sim.command_topic(name))
+            sim.take_module(name)
             j = k_ns // sim.core.period_ns - sim.episodes.k0
             if sim.chunks.first.get(i, -1) < j:
                 sim.restart_reference(i, j + 1)
