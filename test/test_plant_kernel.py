@@ -257,7 +257,7 @@ def test_the_compiled_path_refuses_a_model_whose_q_and_v_index_differently():
     """A joint with nq != nv (here a free flyer) would misplace the kernel's v indexes."""
     import pinocchio as pin
 
-    plant = Plant(load_arm_config("a"))
+    plant = Plant(load_arm_config("a"), compiled=True)
     assert plant.model.nq == plant.model.nv  # the shipped arms: revolute joints only
     plant.model = pin.buildSampleModelHumanoidRandom()
     assert plant.model.nq != plant.model.nv
