@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""
+Where a realtime step's state-to-command round trip goes, every node in one process.
+
+    . .venv/bin/activate
+    export AMENT_PREFIX_PATH=$PWD/.venv ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+    python benchmarks/trace_round_trip.py                  # config A, INSMC, realtime, 10 s
+    python benchmarks/trace_round_trip.py --mode lockstep --duration 3
+
+Runs the plan of ``reconfig-insmc run --processes one`` (``launch_plan.arm_plan``, recorder
+included) as ``benchmarks/_trace_host.py``, which stamps the states going out, each module's
+state callback, the controllers and every publish, and the simulator's command callbacks.
+Prints, over the steps (the first and last 100 left out), the p50, p90 and p99 of each part of
+the round trip in microseconds: publishing the states, each dispatch (from the end of one
+callback to the start of the next, the executor's share), each callback, and the whole, then
+the controller's step and the publish of each topic. The wrappers add a few microseconds to
+each part; compare the shares, not the totals, with bench_ros.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import collections
+import json
+import pickle
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import ros_env_defaults  # noqa: E402
+
+TRACE_SCRIPT = Path(__file__).resolve().parent / "_trace_host.py"
+
+
+def run_traced(config: str, controller: str, mode: str, duration: float, out: Path) -> Path:
+    """Run the traced ``arm_host``; return the pickled stamps' path."""
+    from reconfig_insmc.core.config import load_arm_config
+    from reconfig_insmc.launch_plan import arm_plan, host_plan, write_params_file
+    from reconfig_insmc.runner import DomainLease, Supervisor, ros_environment
+
+    cfg = load_arm_config(config).with_duration(duration)
+    specs = arm_plan(cfg, controller, mode, duration, record=True, output=out,
+                     startup_timeout_s=60.0, progress=True)
+    for spec in specs:
+        write_params_file(spec)
+    plan, trace = out / "host_plan.json", out / "trace.pkl"
+    plan.write_text(json.dumps(host_plan(specs), indent=1) + "\n")
+    with DomainLease() as lease:
+        sup = Supervisor(ros_environment(lease.domain_id), out / "logs")
+        try:
+            proc = sup.start("arm_host", "simulator", "arm_host", [],
+                             target=[str(TRACE_SCRIPT), str(plan), str(trace)])
+            code = proc.popen.wait(timeout=160 + 100 * duration)
+        finally:
+            sup.stop_all()
+    if code != 0 or not trace.exists():
+        raise SystemExit(f"trace_round_trip: arm_host exited {code}; log {proc.log}")
+    return trace
+
+
+def round_trip_parts(stamps: dict, modules: int) -> dict[str, np.ndarray]:
+    """Per step: the parts of the round trip (us), from the states out to the last command."""
+    names = ["states out"]
+    for i in range(1, modules + 1):
+        names += [f"dispatch -> module {i}", f"module {i} callback"]
+    for i in range(1, modules + 1):
+        names += [f"dispatch -> command {i}", f"command {i} callback"]
+    mod, cmd = stamps["module"], stamps["command"]
+    mod_at, cmd_at = [a for a, _ in mod], [a for a, _ in cmd]
+    rows = []
+    for a, b in stamps["states"][100:-100]:
+        i, j = bisect.bisect_left(mod_at, a), bisect.bisect_left(cmd_at, a)
+        calls = mod[i:i + modules] + cmd[j:j + modules]
+        if len(calls) < 2 * modules:
+            continue
+        row, end = [b - a], b
+        for start, stop in calls:
+            row += [start - end, stop - start]
+            end = stop
+        rows.append(row + [end - a])
+    parts = np.array(rows) * 1e6
+    return dict(zip(names + ["round trip"], parts.T)) if rows else {}
+
+
+def main(argv=None) -> int:
+    """Run and print the breakdown; return 0."""
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    ap.add_argument("--config", default="a")
+    ap.add_argument("--controller", default="insmc", choices=("insmc", "smc"))
+    ap.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"))
+    ap.add_argument("--duration", type=float, default=10.0)
+    args = ap.parse_args(argv)
+    ros_env_defaults()
+    from reconfig_insmc.core.config import load_arm_config
+
+    modules = load_arm_config(args.config).n
+    with tempfile.TemporaryDirectory() as d:
+        trace = run_traced(args.config, args.controller, args.mode, args.duration, Path(d))
+        stamps = pickle.loads(trace.read_bytes())
+    parts = round_trip_parts(stamps, modules)
+    print(f"{args.config} {args.controller} {args.mode}: {len(next(iter(parts.values()), []))} "
+          "steps (us)")
+    for name, v in parts.items():
+        p50, p90, p99 = np.percentile(v, [50, 90, 99])
+        print(f"  {name:24s} p50 {p50:7.1f}  p90 {p90:7.1f}  p99 {p99:7.1f}")
+    control = [(b - a) * 1e6 for a, b in stamps["control"]]
+    print(f"  controller step          p50 {np.percentile(control, 50):7.1f}")
+    by_topic = collections.defaultdict(list)
+    for a, b, topic in stamps["publish"]:
+        by_topic[topic].append((b - a) * 1e6)
+    for topic, v in sorted(by_topic.items(), key=lambda kv: -len(kv[1]))[:12]:
+        print(f"  publish {topic:24s} {len(v):6d} x, p50 {np.percentile(v, 50):6.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
