@@ -64,27 +64,31 @@ def run_traced(config: str, controller: str, mode: str, duration: float, out: Pa
 
 
 def round_trip_parts(stamps: dict, modules: int) -> dict[str, np.ndarray]:
-    """Per step: the parts of the round trip (us), from the states out to the last command."""
-    names = ["states out"]
-    for i in range(1, modules + 1):
-        names += [f"dispatch -> module {i}", f"module {i} callback"]
-    for i in range(1, modules + 1):
-        names += [f"dispatch -> command {i}", f"command {i} callback"]
+    """
+    Per step: the parts of the round trip (us), from the states out to the last command.
+
+    The callbacks are taken in the order they ran (a command taken directly runs right after
+    its module's callback); each part before a callback is the gap since the one before it.
+    """
     mod, cmd = stamps["module"], stamps["command"]
     mod_at, cmd_at = [a for a, _ in mod], [a for a, _ in cmd]
-    rows = []
+    rows: dict[str, list] = {}
     for a, b in stamps["states"][100:-100]:
         i, j = bisect.bisect_left(mod_at, a), bisect.bisect_left(cmd_at, a)
-        calls = mod[i:i + modules] + cmd[j:j + modules]
+        calls = [(start, stop, f"module {n + 1}") for n, (start, stop) in
+                 enumerate(mod[i:i + modules])]
+        calls += [(start, stop, f"command {n + 1}") for n, (start, stop) in
+                  enumerate(cmd[j:j + modules])]
         if len(calls) < 2 * modules:
             continue
-        row, end = [b - a], b
-        for start, stop in calls:
-            row += [start - end, stop - start]
+        parts, end = {"states out": b - a}, b
+        for start, stop, what in sorted(calls):
+            parts[f"-> {what}"], parts[f"{what} callback"] = start - end, stop - start
             end = stop
-        rows.append(row + [end - a])
-    parts = np.array(rows) * 1e6
-    return dict(zip(names + ["round trip"], parts.T)) if rows else {}
+        parts["round trip"] = end - a
+        for name, value in parts.items():
+            rows.setdefault(name, []).append(value * 1e6)
+    return {name: np.array(v) for name, v in rows.items()}
 
 
 def main(argv=None) -> int:

@@ -38,10 +38,27 @@ def test_the_round_trip_parts_add_up_from_the_stamps():
     parts = round_trip_parts(stamps, 2)
     expected = [10, 5, 10, 5, 12, 3, 5, 2, 3, 55]
     assert list(parts) == [
-        "states out", "dispatch -> module 1", "module 1 callback", "dispatch -> module 2",
-        "module 2 callback", "dispatch -> command 1", "command 1 callback",
-        "dispatch -> command 2", "command 2 callback", "round trip",
+        "states out", "-> module 1", "module 1 callback", "-> module 2", "module 2 callback",
+        "-> command 1", "command 1 callback", "-> command 2", "command 2 callback",
+        "round trip",
     ]
     for (name, v), e in zip(parts.items(), expected):
         assert len(v) == 100  # the first and last 100 steps left out
         assert v == pytest.approx(e, abs=1e-6), name
+
+
+def test_the_round_trip_parts_follow_the_order_the_callbacks_ran():
+    """A command taken right after its module's callback comes before the next module's."""
+    us = 1e-6
+    stamps = {"states": [], "module": [], "command": []}
+    for k in range(201):
+        t = k * 1e-3
+        stamps["states"].append((t, t + 10 * us))
+        stamps["module"] += [(t + 15 * us, t + 25 * us), (t + 40 * us, t + 50 * us)]
+        stamps["command"] += [(t + 27 * us, t + 30 * us), (t + 52 * us, t + 55 * us)]
+    parts = round_trip_parts(stamps, 2)
+    assert list(parts)[1:5] == ["-> module 1", "module 1 callback", "-> command 1",
+                                "command 1 callback"]
+    assert parts["-> module 2"] == pytest.approx([10.0]) and parts["round trip"] == (
+        pytest.approx([55.0])
+    )

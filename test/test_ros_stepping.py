@@ -244,6 +244,7 @@ class _StepSim:
         self.cmd_stamp, self.cmd_wall = [-1, -1], [0.0, 0.0]
         self.cmd_u, self.cmd_prev_u, self.held_u = [0.0, 0.0], [0.0, 0.0], {}
         self.shares_executor = True
+        self.commands_taken = 0
         self.log: list = []  # what the stepper did, in order: (what, step, detail)
         self.ex = types.SimpleNamespace(
             spin_once=lambda timeout_sec=None: self.log.append(("spin", self.k, timeout_sec))
@@ -278,10 +279,12 @@ class _StepSim:
         self.log.append(("clock", k_ns // 10**6, None))
         return True
 
-    def spin_until(self, done, deadline, clock=None, step=False):
+    def spin_until(self, done, deadline, clock=None, step=False, direct=False):
         import time
 
         clock = clock or time.monotonic
+        if direct and done():  # the step's commands, taken at once: their events still queued
+            self.commands_taken += len(self.names)
         while not done():  # nothing arrives here: wait out the deadline, as the node would
             if clock() >= deadline:
                 return False
@@ -353,7 +356,8 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
         assert step[0] == ("states", k, False)  # the states without the clock
         kinds = [e[0] for e in step]
         quick = [i for i, e in enumerate(step) if e[0] == "spin" and e[2] == 0.0]
-        owed = 2 * (k % 10 == 0) + 2 * (k + 1 < steps and (k + 1) % 100 == 0)
+        # the events of the two commands taken directly, the clock's, the chunks'
+        owed = 2 + 2 * (k % 10 == 0) + 2 * (k + 1 < steps and (k + 1) % 100 == 0)
         assert len(quick) == owed, (k, step)
         if k % 10 == 0:
             assert kinds.index("clock") < kinds.index("outputs")
@@ -363,9 +367,8 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
             spared += 1
             assert kinds.index("spare reference") > kinds.index("ahead")
         if owed:  # right after the outputs and the reference ahead, before the recorder
-            assert kinds.index("ahead") < quick[0] and quick == list(
-                range(quick[0], quick[0] + owed)
-            )
+            after = kinds.index("ahead") if "ahead" in kinds else kinds.index("outputs")
+            assert after < quick[0] and quick == list(range(quick[0], quick[0] + owed))
             assert "idle" not in kinds[: quick[0]]
     assert spared > steps // 2  # a step of this fake leaves about a period to spare
 
@@ -512,6 +515,28 @@ def _deadline_sim():
     sim.take_arrived_commands = ps.PlantSimulator.take_arrived_commands.__get__(sim)
     sim.spin_until = ps.PlantSimulator.spin_until.__get__(sim)
     return sim
+
+
+def test_a_realtime_step_in_one_process_takes_its_commands_after_each_executor_turn():
+    """
+    ``direct``: the commands that have arrived are taken with rcl's take after each turn.
+
+    Their events stay queued in the executor, and ``commands_taken`` counts them for the
+    stepper (docs/benchmarks.md, finding 16). Without it only the executor's turns deliver.
+    """
+    import itertools
+
+    for direct in (True, False):
+        sim = _deadline_sim()
+        sim.shares_executor, sim.commands_taken = True, 0
+        ticks = itertools.count()
+        clock = lambda: next(ticks) * 1e-3  # noqa: E731 - 1 ms a reading
+        done = sim.spin_until(lambda: len(sim.got) == 3, 0.01, clock, step=True, direct=direct)
+        if direct:
+            assert done and sim.got == [b"a1", b"a2", b"b1"] and len(sim.ex.spins) == 1
+            assert sim.commands_taken == 3
+        else:  # this fake executor delivers nothing: the wait runs to its deadline
+            assert not done and sim.got == [] and sim.commands_taken == 0
 
 
 def test_past_a_steps_deadline_the_commands_that_arrived_are_taken_without_waiting():

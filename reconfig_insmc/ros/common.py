@@ -37,25 +37,25 @@ RECORDER_QOS = _reliable(10000, DurabilityPolicy.VOLATILE)
 RECORDER_LATCHED_QOS = _reliable(100, DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def take_arrived(sub, deadline: float | None = None) -> bool:
+def take_arrived(sub, deadline: float | None = None) -> int:
     """
     Run ``sub``'s callback on each message that has arrived, taken with rcl's take; no wait.
 
     What an executor does for a subscription, for a thread that spins none: until nothing is
-    left or ``deadline`` (``time.perf_counter``; None: no bound) has passed. Returns whether
-    any message was taken.
+    left or ``deadline`` (``time.perf_counter``; None: no bound) has passed. Returns how many
+    messages were taken.
     """
     import time
 
     clock = time.perf_counter
     handle, msg_type, raw, callback = sub.handle, sub.msg_type, sub.raw, sub.callback
-    took = False
+    took = 0
     while deadline is None or clock() < deadline:
         taken = handle.take_message(msg_type, raw)
         if taken is None:
             break
         callback(taken[0])
-        took = True
+        took += 1
     return took
 
 

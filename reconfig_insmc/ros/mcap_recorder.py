@@ -255,7 +255,7 @@ class McapRecorder(Node):
         """
         took = False
         for sub in self._subs:  # a module announced meanwhile appends its topics: taken too
-            took = ros_common.take_arrived(sub, deadline) or took
+            took = ros_common.take_arrived(sub, deadline) > 0 or took
         now = time.monotonic()
         if now >= self._next_periodic:
             self._next_periodic = now + 0.1

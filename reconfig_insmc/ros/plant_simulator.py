@@ -228,6 +228,7 @@ class PlantSimulator(Node):
         self.cmd_prev_u = [0.0] * len(names)  # the command before cmd_u (a late one's step)
         self.cmd_wall = [0.0] * len(names)  # perf_counter time cmd_u was taken (s)
         self._drain = 4 * len(names) + 4  # callbacks taken per missed deadline
+        self.commands_taken = 0  # by spin_until(direct=True): their events are still queued
 
     def on_recorder_matched(self, msg: DiagnosticStatus) -> None:
         """Take the recorder's list of the publishers each of its readers matched."""
@@ -274,7 +275,8 @@ class PlantSimulator(Node):
 
     # ------------------------------------------------------------------ start-up
     def spin_until(
-        self, done, deadline: float, clock=time.monotonic, step: bool = False
+        self, done, deadline: float, clock=time.monotonic, step: bool = False,
+        direct: bool = False,
     ) -> bool:
         """
         Process callbacks until ``done()`` or the deadline (on ``clock``); return whether done.
@@ -282,7 +284,12 @@ class PlantSimulator(Node):
         The executor runs in this thread: EventsExecutor cannot spin in a background thread
         (rclpy 7.1.6), and one thread also keeps the GIL out of the step's critical path.
         ``step``: a step's wait for its commands, which leaves :attr:`idle` out; any other
-        wait runs it too.
+        wait runs it too. ``direct`` (a realtime step, every node in this process): after each
+        executor turn, the commands that have arrived are taken at once with rcl's take
+        (:meth:`take_arrived_commands`) instead of waiting for the executor's turns for them,
+        which would come after the modules' (docs/benchmarks.md, finding 16). Their events
+        stay in the executor's queue and find nothing to take; :attr:`commands_taken` counts
+        them for the caller.
         """
         ex = self.ex
         if self.stop:
@@ -308,9 +315,11 @@ class PlantSimulator(Node):
                         ex.spin_once(timeout_sec=0.0)
                 return done()
             ex.spin_once(timeout_sec=min(left, wait))
+            if direct:
+                self.commands_taken += self.take_arrived_commands()
         return True
 
-    def take_arrived_commands(self) -> None:
+    def take_arrived_commands(self) -> int:
         """
         Take the commands that have arrived in this process, at once; run their callback.
 
@@ -318,10 +327,9 @@ class PlantSimulator(Node):
         still counts. An executor's ``spin_once`` would not do: one that finds nothing waits,
         at least 20 us even with a timeout of 0, and up to 115 us with the default timer slack
         (docs/benchmarks.md, finding 12). The executor later finds nothing left to take for
-        these.
+        these. Return how many were taken.
         """
-        for sub in self._episode_command_subs:
-            rc.take_arrived(sub)
+        return sum(rc.take_arrived(sub) for sub in self._episode_command_subs)
 
     def wait_for_modules(self, deadline: float) -> None:
         """Wait until the modules of the first arm have announced themselves; assemble it."""

@@ -461,12 +461,15 @@ class Realtime(Stepper):
             stamps = sim.cmd_stamp
             deadline = tick + frac * h
             sim.spin_until(
-                lambda: all(s == k_ns for s in stamps), deadline, time.perf_counter, step=True
+                lambda: all(s == k_ns for s in stamps), deadline, time.perf_counter, step=True,
+                direct=shared,
             )
             now = time.perf_counter()
-            owed = 0  # what was queued before the states has run
+            # what was queued before the states has run; the events of the commands taken
+            # directly are still queued, ahead of what this step sends
+            owed, sim.commands_taken = sim.commands_taken, 0
             if shared and sim.publish_clock(k_ns):  # after the commands: the modules' clock
-                owed = n  # callbacks, queued after their states, would run before them
+                owed += n  # callbacks, queued after their states, would run before them
             for i in range(n):
                 late = shared and stamps[i] == k_ns and sim.cmd_wall[i] > deadline
                 if stamps[i] != k_ns or late:  # step k integrates with an older command
