@@ -278,22 +278,24 @@ def run_profiled(
     return res
 
 
-def run_host_whatif(
+def run_host_script(
     config: str,
     controller: str,
     duration: float,
     mode: str,
     out: Path,
-    whatif: str = "",
+    script: Path,
+    args: tuple = (),
+    extra_env: dict | None = None,
     recorder: bool = True,
     startup_timeout: float = 60.0,
 ) -> dict:
     """
-    Run every node in one ``arm_host`` process, the simulator with the what-if patches.
+    Run every node in one ``arm_host`` process, started as ``script PLAN.json [args]``.
 
     The same plan as ``reconfig-insmc run --processes one`` (``launch_plan.arm_plan``, without
-    the recorder if not ``recorder``), started as ``_whatif_simulator.py PLAN.json``. Returns
-    the exit code and the log of the process.
+    the recorder if not ``recorder``); ``script`` patches what it measures and runs
+    ``arm_host`` with the plan. Returns the exit code and the log of the process.
     """
     import json
 
@@ -313,20 +315,42 @@ def run_host_whatif(
         write_params_file(spec)
     plan = out / "host_plan.json"
     plan.write_text(json.dumps(host_plan(specs), indent=1) + "\n")
-    res = {"config": cfg.name, "mode": mode, "whatif": whatif, "recorder": recorder,
-           "out": str(out)}
+    res = {"config": cfg.name, "mode": mode, "recorder": recorder, "out": str(out)}
     with DomainLease() as lease:
         sup = Supervisor(ros_environment(lease.domain_id), out / "logs")
         try:
             proc = sup.start(
                 "arm_host", "simulator", "arm_host", [],
-                target=[str(WHATIF_SCRIPT), str(plan)],
-                extra_env={"BENCH_WHATIF": whatif},
+                target=[str(script), str(plan), *map(str, args)],
+                extra_env=extra_env,
             )
             res["exit"] = proc.popen.wait(timeout=startup_timeout + 100 * duration + 60)
             res["log"] = str(proc.log)
         finally:
             sup.stop_all()
+    return res
+
+
+def run_host_whatif(
+    config: str,
+    controller: str,
+    duration: float,
+    mode: str,
+    out: Path,
+    whatif: str = "",
+    recorder: bool = True,
+    startup_timeout: float = 60.0,
+) -> dict:
+    """
+    Run every node in one ``arm_host`` process, the simulator with the what-if patches.
+
+    :func:`run_host_script` with ``_whatif_simulator.py`` and ``BENCH_WHATIF=whatif``.
+    """
+    res = run_host_script(
+        config, controller, duration, mode, out, WHATIF_SCRIPT,
+        extra_env={"BENCH_WHATIF": whatif}, recorder=recorder, startup_timeout=startup_timeout,
+    )
+    res["whatif"] = whatif
     return res
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import bisect
 import collections
-import json
 import pickle
 import sys
 import tempfile
@@ -38,28 +37,13 @@ TRACE_SCRIPT = Path(__file__).resolve().parent / "_trace_host.py"
 
 
 def run_traced(config: str, controller: str, mode: str, duration: float, out: Path) -> Path:
-    """Run the traced ``arm_host``; return the pickled stamps' path."""
-    from reconfig_insmc.core.config import load_arm_config
-    from reconfig_insmc.launch_plan import arm_plan, host_plan, write_params_file
-    from reconfig_insmc.runner import DomainLease, Supervisor, ros_environment
+    """Run the traced ``arm_host`` (profile_lockstep.run_host_script); return the stamps' path."""
+    from profile_lockstep import run_host_script
 
-    cfg = load_arm_config(config).with_duration(duration)
-    specs = arm_plan(cfg, controller, mode, duration, record=True, output=out,
-                     startup_timeout_s=60.0, progress=True)
-    for spec in specs:
-        write_params_file(spec)
-    plan, trace = out / "host_plan.json", out / "trace.pkl"
-    plan.write_text(json.dumps(host_plan(specs), indent=1) + "\n")
-    with DomainLease() as lease:
-        sup = Supervisor(ros_environment(lease.domain_id), out / "logs")
-        try:
-            proc = sup.start("arm_host", "simulator", "arm_host", [],
-                             target=[str(TRACE_SCRIPT), str(plan), str(trace)])
-            code = proc.popen.wait(timeout=160 + 100 * duration)
-        finally:
-            sup.stop_all()
-    if code != 0 or not trace.exists():
-        raise SystemExit(f"trace_round_trip: arm_host exited {code}; log {proc.log}")
+    trace = out / "trace.pkl"
+    res = run_host_script(config, controller, duration, mode, out, TRACE_SCRIPT, (trace,))
+    if res["exit"] != 0 or not trace.exists():
+        raise SystemExit(f"trace_round_trip: arm_host exited {res['exit']}; log {res['log']}")
     return trace
 
 

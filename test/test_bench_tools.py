@@ -26,15 +26,21 @@ def test_a_longer_period_leaves_the_same_work_on_time_most_steps():
     assert r["start_p99_us"] >= 0.0
 
 
-def test_the_round_trip_parts_add_up_from_the_stamps():
-    """Two modules: states out, then each callback and the gap before it, and the whole."""
+def _stamps(steps: int, modules: list, commands: list) -> dict:
+    """Stamps of ``steps`` steps 1 ms apart: states out 0-10 us, then the callbacks (us)."""
     us = 1e-6
     stamps = {"states": [], "module": [], "command": []}
-    for k in range(300):
+    for k in range(steps):
         t = k * 1e-3
         stamps["states"].append((t, t + 10 * us))
-        stamps["module"] += [(t + 15 * us, t + 25 * us), (t + 30 * us, t + 42 * us)]
-        stamps["command"] += [(t + 45 * us, t + 50 * us), (t + 52 * us, t + 55 * us)]
+        stamps["module"] += [(t + a * us, t + b * us) for a, b in modules]
+        stamps["command"] += [(t + a * us, t + b * us) for a, b in commands]
+    return stamps
+
+
+def test_the_round_trip_parts_add_up_from_the_stamps():
+    """Two modules: states out, then each callback and the gap before it, and the whole."""
+    stamps = _stamps(300, [(15, 25), (30, 42)], [(45, 50), (52, 55)])
     parts = round_trip_parts(stamps, 2)
     expected = [10, 5, 10, 5, 12, 3, 5, 2, 3, 55]
     assert list(parts) == [
@@ -49,13 +55,7 @@ def test_the_round_trip_parts_add_up_from_the_stamps():
 
 def test_the_round_trip_parts_follow_the_order_the_callbacks_ran():
     """A command taken right after its module's callback comes before the next module's."""
-    us = 1e-6
-    stamps = {"states": [], "module": [], "command": []}
-    for k in range(201):
-        t = k * 1e-3
-        stamps["states"].append((t, t + 10 * us))
-        stamps["module"] += [(t + 15 * us, t + 25 * us), (t + 40 * us, t + 50 * us)]
-        stamps["command"] += [(t + 27 * us, t + 30 * us), (t + 52 * us, t + 55 * us)]
+    stamps = _stamps(201, [(15, 25), (40, 50)], [(27, 30), (52, 55)])
     parts = round_trip_parts(stamps, 2)
     assert list(parts)[1:5] == ["-> module 1", "module 1 callback", "-> command 1",
                                 "command 1 callback"]
