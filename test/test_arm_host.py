@@ -357,3 +357,80 @@ def test_the_recorder_records_what_has_arrived_and_stops_at_the_deadline():
     assert 0 < len(slow.got) <= 6 and slow.waiting  # what is left waits for the next turn
     assert record(time.perf_counter() - 1.0) is False
     assert record(None) is True and len(slow.got) == 100 and not slow.waiting
+
+
+def test_the_host_hands_the_simulator_its_modules_state_takers(monkeypatch):
+    """
+    ``run_host``: the simulator gets each module node's state taker, not the recorder's.
+
+    A realtime step then runs the modules on their states from its own thread (finding 17);
+    the modules stay in the executor for the rest (their reference chunks, the clock).
+    """
+    from reconfig_insmc.ros import arm_host
+    from reconfig_insmc.ros import common as rc
+    from reconfig_insmc.ros.module_controller import ModuleController
+
+    seen = {}
+
+    class _Node:
+        def __init__(self, cli_args, use_global_arguments):
+            self.label = cli_args[-1]
+
+        def destroy_node(self):
+            pass
+
+    class _Module(_Node):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            self.sub_state = _Sub(self.label, 2)
+
+        take_arrived_states = ModuleController.take_arrived_states
+
+    class _Recorder(_Node):
+        def record_arrived(self, deadline):
+            return False
+
+        def run_process(self, stop, executor):
+            return 0
+
+        def close_process(self, code):
+            return code
+
+    class _Simulator(_Node):
+        def run_process(self, stop, executor):
+            seen["executor"] = [n.label for n in executor.nodes]
+            seen["took"] = [take() for take in self.local_state_takers]
+            return 0
+
+        def close_process(self, code):
+            return code
+
+        def idle(self, deadline):
+            return False
+
+    class _Executor:
+        def __init__(self):
+            self.nodes = []
+
+        def add_node(self, node):
+            self.nodes.append(node)
+
+        def remove_node(self, node):
+            self.nodes.remove(node)
+
+        def shutdown(self, timeout_sec=None):
+            pass
+
+    monkeypatch.setattr(
+        arm_host, "_node_classes",
+        lambda: {"recorder": _Recorder, "module": _Module, "simulator": _Simulator},
+    )
+    monkeypatch.setattr(rc, "events_executor", _Executor)
+    plan = [
+        {"role": "recorder", "ros_args": ["rec"]},
+        {"role": "module", "ros_args": ["m1"]},
+        {"role": "module", "ros_args": ["m2"]},
+        {"role": "simulator", "ros_args": ["sim"]},
+    ]
+    assert arm_host.run_host(plan, []) == rc.EXIT_OK
+    assert seen == {"executor": ["m1", "m2"], "took": [2, 2]}

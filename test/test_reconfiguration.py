@@ -209,16 +209,43 @@ def test_realtime_runs_are_re_assembled_too(tmp_path):
 
 
 # --------------------------------------------------------------------------- live, by hand
-def _start_module(params, name: str, did: int, log) -> subprocess.Popen:
-    """Start a module node by hand in domain ``did`` (as a user would), output to ``log``."""
+#: a module node's process with its imports done, started once a line comes on its stdin
+_PRIMED = (
+    "import sys\n"
+    "from reconfig_insmc.ros import module_controller\n"
+    "print('primed', flush=True)\n"
+    "sys.stdin.readline()\n"
+    "sys.exit(module_controller.main())\n"
+)
+
+
+def _start_module(params, name: str, did: int, log, primed: bool = False) -> subprocess.Popen:
+    """
+    Start a module node by hand in domain ``did`` (as a user would), output to ``log``.
+
+    ``primed``: the process imports the node's code and prints ``primed``, then waits for a
+    line on its stdin before it starts the node (:func:`_go`): a restart that costs only the
+    node's own start-up and discovery, not the interpreter's and its imports' (1-3 s on a
+    loaded 2-core machine, in which a lockstep run goes on without the module).
+    """
+    cmd = module_cmd(params, name)
+    if primed:
+        cmd = [cmd[0], "-c", _PRIMED, *cmd[3:]]
     with open(log, "w") as out:
         return subprocess.Popen(
-            module_cmd(params, name),
+            cmd,
             cwd=ROOT,
             env=_node_env(did),
             stdout=out,
             stderr=subprocess.STDOUT,
+            stdin=subprocess.PIPE if primed else subprocess.DEVNULL,
         )
+
+
+def _go(p: subprocess.Popen) -> None:
+    """Start the node of a primed module process (:func:`_start_module`)."""
+    p.stdin.write(b"go\n")
+    p.stdin.flush()
 
 
 def _node_env(did: int) -> dict:
@@ -335,8 +362,8 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
             "--controller",
             "insmc",
             "--duration",
-            # wall time for the restarted node to start and be discovered: up to about 3 s here,
-            # in which the simulator runs on without joint2 (a 5 s run sometimes ended first)
+            # wall time for the restarted node's process to import, then for its node to start
+            # and be discovered, while the simulator runs on (a 5 s run sometimes ended first)
             "10",
             "--step-timeout",
             "0.5",
@@ -350,7 +377,13 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         wait_until(
             lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs
         )
-        time.sleep(1.0)
+        first = time.monotonic()
+        # the new node's process, its imports done, before the old one is killed: the
+        # restart then costs the node's start-up and discovery alone
+        log2 = tmp_path / "joint2.log"
+        restarted = _start_module(cli.out / "params" / "joint2.yaml", "joint2", did, log2, True)
+        wait_until(lambda: "primed" in read(log2), 120, "the new node's imports", cli.p, cli.logs)
+        time.sleep(max(0.0, first + 1.0 - time.monotonic()))
         target = [
             pid
             for pid, c in node_processes(did)
@@ -362,9 +395,7 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         # the new node starts at once: until the simulator hears it, it runs on with joint2's
         # torque held; the new node may announce itself before or after the simulator has
         # noticed the loss (0.5 s): either way it is a restart, and the run pauses for it
-        restarted = _start_module(
-            cli.out / "params" / "joint2.yaml", "joint2", did, tmp_path / "joint2.log"
-        )
+        _go(restarted)
         wait_until(
             lambda: "module joint2 lost" in cli.sim_log(),
             60,

@@ -244,7 +244,7 @@ class _StepSim:
         self.cmd_stamp, self.cmd_wall = [-1, -1], [0.0, 0.0]
         self.cmd_u, self.cmd_prev_u, self.held_u = [0.0, 0.0], [0.0, 0.0], {}
         self.shares_executor = True
-        self.commands_taken = 0
+        self.taken_directly = 0
         self.log: list = []  # what the stepper did, in order: (what, step, detail)
         self.ex = types.SimpleNamespace(
             spin_once=lambda timeout_sec=None: self.log.append(("spin", self.k, timeout_sec))
@@ -284,7 +284,7 @@ class _StepSim:
 
         clock = clock or time.monotonic
         if direct and done():  # the step's commands, taken at once: their events still queued
-            self.commands_taken += len(self.names)
+            self.taken_directly += len(self.names)
         while not done():  # nothing arrives here: wait out the deadline, as the node would
             if clock() >= deadline:
                 return False
@@ -334,14 +334,14 @@ def test_realtime_in_one_process_gives_the_spare_time_callbacks_a_turn_at_least_
         assert unbounded == [] and len(set(during)) >= steps - 2
 
 
-def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its_callbacks_first():
+def test_realtime_in_one_process_sends_the_clock_after_the_commands():
     """
     In one process ``/clock`` goes out after the step's commands, not with its states.
 
-    The modules' callbacks of that clock (one per module) and of the step's reference chunks
-    then run at once, after the outputs and before the recorder's turn (``idle``): queued, they
-    would run before the next step's states and hold up its commands (docs/benchmarks.md,
-    finding 14).
+    A step that leaves time to spare runs no executor turn between its outputs and the wait
+    before the next tick: the next states and commands are taken directly (finding 17), so
+    what is queued (the events of the messages taken directly, the modules' callbacks of the
+    clock and of the chunks) runs in the spare time.
     """
     sim = _StepSim(0.0)
     steps = 210
@@ -355,10 +355,7 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
         step = log[starts[k]:starts[k + 1]]
         assert step[0] == ("states", k, False)  # the states without the clock
         kinds = [e[0] for e in step]
-        quick = [i for i, e in enumerate(step) if e[0] == "spin" and e[2] == 0.0]
-        # the events of the two commands taken directly, the clock's, the chunks'
-        owed = 2 + 2 * (k % 10 == 0) + 2 * (k + 1 < steps and (k + 1) % 100 == 0)
-        assert len(quick) == owed, (k, step)
+        assert not [e for e in step if e[0] == "spin" and e[2] == 0.0], (k, step)
         if k % 10 == 0:
             assert kinds.index("clock") < kinds.index("outputs")
         else:
@@ -366,11 +363,40 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands_and_runs_its
         if ("spare reference", k + 1, None) in step:  # the IK's knots ahead, in spare time
             spared += 1
             assert kinds.index("spare reference") > kinds.index("ahead")
-        if owed:  # right after the outputs and the reference ahead, before the recorder
-            after = kinds.index("ahead") if "ahead" in kinds else kinds.index("outputs")
-            assert after < quick[0] and quick == list(range(quick[0], quick[0] + owed))
-            assert "idle" not in kinds[: quick[0]]
+        if k + 1 < steps:  # the wait before the next tick: the recorder's turn, the executor's
+            assert "idle" in kinds and "spin" in kinds, (k, step)
     assert spared > steps // 2  # a step of this fake leaves about a period to spare
+
+
+def test_realtime_in_one_process_runs_the_turns_it_owes_once_no_spare_time_is_left():
+    """
+    Steps without spare time leave the executor's turns queued up to ``_OWED_AT_MOST``.
+
+    Past it, the turns run after the outputs (``spin_once(0)``), down to the bound: the
+    modules' callbacks of the chunks cannot fall behind without end. Each step owes the two
+    commands taken directly, the two modules' clock callbacks every 10th step and the two
+    chunks every 100th.
+    """
+    from reconfig_insmc.ros.sim_stepping import _OWED_AT_MOST
+
+    sim = _StepSim(2e-3)  # two periods a step: every step overruns, nothing is spare
+    steps = 120
+    k, reason, _ = Realtime(sim)._run(0, steps, __import__("time").perf_counter())
+    assert (k, reason) == (steps, "end")
+    log = sim.log
+    starts = [i for i, e in enumerate(log) if e[0] == "states"] + [len(log)]
+    owed = 0
+    for k in range(steps):
+        step = log[starts[k]:starts[k + 1]]
+        owed += 2 + 2 * (k % 10 == 0) + 2 * (k + 1 < steps and (k + 1) % 100 == 0)
+        quick = [i for i, e in enumerate(step) if e[0] == "spin" and e[2] == 0.0]
+        assert len(quick) == max(0, owed - _OWED_AT_MOST), (k, owed, step)
+        assert not [e for e in step if e[0] == "spin" and e[2] != 0.0]
+        if quick:
+            kinds = [e[0] for e in step]
+            assert quick[0] > kinds.index("outputs")
+        owed = min(owed, _OWED_AT_MOST)
+    assert owed == _OWED_AT_MOST
 
 
 def test_realtime_latencies_are_kept_as_doubles_and_summarized_per_module_and_overall():
@@ -512,31 +538,73 @@ def _deadline_sim():
         shares_executor=False,
         _episode_command_subs=[_CommandSub([b"a1", b"a2"], got), _CommandSub([b"b1"], got)],
     )
+    sim.local_state_takers = []
     sim.take_arrived_commands = ps.PlantSimulator.take_arrived_commands.__get__(sim)
+    sim.take_arrived_directly = ps.PlantSimulator.take_arrived_directly.__get__(sim)
     sim.spin_until = ps.PlantSimulator.spin_until.__get__(sim)
     return sim
 
 
 def test_a_realtime_step_in_one_process_takes_its_commands_after_each_executor_turn():
     """
-    ``direct``: the commands that have arrived are taken with rcl's take after each turn.
+    ``direct``: the commands that have arrived are taken with rcl's take, before any turn.
 
-    Their events stay queued in the executor, and ``commands_taken`` counts them for the
+    Their events stay queued in the executor, and ``taken_directly`` counts them for the
     stepper (docs/benchmarks.md, finding 16). Without it only the executor's turns deliver.
     """
     import itertools
 
     for direct in (True, False):
         sim = _deadline_sim()
-        sim.shares_executor, sim.commands_taken = True, 0
+        sim.shares_executor, sim.taken_directly = True, 0
         ticks = itertools.count()
         clock = lambda: next(ticks) * 1e-3  # noqa: E731 - 1 ms a reading
         done = sim.spin_until(lambda: len(sim.got) == 3, 0.01, clock, step=True, direct=direct)
         if direct:
-            assert done and sim.got == [b"a1", b"a2", b"b1"] and len(sim.ex.spins) == 1
-            assert sim.commands_taken == 3
+            assert done and sim.got == [b"a1", b"a2", b"b1"] and sim.ex.spins == []
+            assert sim.taken_directly == 3
         else:  # this fake executor delivers nothing: the wait runs to its deadline
-            assert not done and sim.got == [] and sim.commands_taken == 0
+            assert not done and sim.got == [] and sim.taken_directly == 0
+
+
+def test_a_realtime_step_in_one_process_runs_its_modules_on_their_states_directly():
+    """
+    ``direct``, with the process's modules (arm_host): their states are taken, then commands.
+
+    Each module's state taker runs its callback, which publishes its command; the commands
+    are then taken in the same pass, before any executor turn (finding 17), and every
+    message taken counts in ``taken_directly``. A command sent by a module whose state
+    comes only after an executor turn is taken after that turn.
+    """
+    sim = _deadline_sim()
+    sim.shares_executor, sim.taken_directly = True, 0
+    sim._episode_command_subs = [_CommandSub([], sim.got), _CommandSub([], sim.got)]
+    order = []
+
+    def taker(i, states):
+        def take():
+            took = 0
+            while states:
+                order.append(("state", i, states.pop(0)))
+                sim._episode_command_subs[i].waiting.append(b"u%d" % i)  # its publish
+                took += 1
+            return took
+
+        return take
+
+    late = []  # module 2's state arrives with the executor's first turn
+    sim.local_state_takers = [taker(0, [b"x0"]), taker(1, late)]
+
+    def spin_once(timeout_sec=None):
+        sim.ex.spins.append(timeout_sec)
+        late.append(b"x1")
+
+    sim.ex.spin_once = spin_once
+    done = sim.spin_until(lambda: len(sim.got) == 2, 10.0, lambda: 0.0, step=True, direct=True)
+    assert done and sim.got == [b"u0", b"u1"]
+    assert order == [("state", 0, b"x0"), ("state", 1, b"x1")]
+    assert len(sim.ex.spins) == 1  # module 1's command came without one
+    assert sim.taken_directly == 4  # two states and two commands: four events still queued
 
 
 def test_past_a_steps_deadline_the_commands_that_arrived_are_taken_without_waiting():

@@ -153,6 +153,10 @@ class PlantSimulator(Node):
         #: an executor of their own): ``idle(deadline)`` (perf_counter; None: until none is
         #: due) runs them and returns whether any ran
         self.idle: Callable[[float | None], bool] = _nothing
+        #: the state takers of this process's module nodes (arm_host): each takes what has
+        #: arrived on its module's ``state`` with rcl's take, runs the module's callback on it
+        #: and returns how many it took (a step of ``spin_until(direct=True)`` calls them)
+        self.local_state_takers: list[Callable[[], int]] = []
         self.stop: list = []  # a signal's name once SIGINT or SIGTERM arrived
         self.modules = ModuleSet(self.get_logger())
         self.create_subscription(
@@ -228,7 +232,7 @@ class PlantSimulator(Node):
         self.cmd_prev_u = [0.0] * len(names)  # the command before cmd_u (a late one's step)
         self.cmd_wall = [0.0] * len(names)  # perf_counter time cmd_u was taken (s)
         self._drain = 4 * len(names) + 4  # callbacks taken per missed deadline
-        self.commands_taken = 0  # by spin_until(direct=True): their events are still queued
+        self.taken_directly = 0  # by spin_until(direct=True): their events are still queued
 
     def on_recorder_matched(self, msg: DiagnosticStatus) -> None:
         """Take the recorder's list of the publishers each of its readers matched."""
@@ -284,12 +288,13 @@ class PlantSimulator(Node):
         The executor runs in this thread: EventsExecutor cannot spin in a background thread
         (rclpy 7.1.6), and one thread also keeps the GIL out of the step's critical path.
         ``step``: a step's wait for its commands, which leaves :attr:`idle` out; any other
-        wait runs it too. ``direct`` (a realtime step, every node in this process): after each
-        executor turn, the commands that have arrived are taken at once with rcl's take
-        (:meth:`take_arrived_commands`) instead of waiting for the executor's turns for them,
-        which would come after the modules' (docs/benchmarks.md, finding 16). Their events
-        stay in the executor's queue and find nothing to take; :attr:`commands_taken` counts
-        them for the caller.
+        wait runs it too. ``direct`` (a realtime step, every node in this process): before the
+        first executor turn and after each, the states that have arrived at this process's
+        modules and then the commands that have arrived here are taken at once with rcl's
+        take (:meth:`take_arrived_directly`) instead of waiting for the executor's turns for
+        them, which come one dispatch each (docs/benchmarks.md, findings 16 and 17). Their
+        events stay in the executor's queue and find nothing to take; :attr:`taken_directly`
+        counts them for the caller.
         """
         ex = self.ex
         if self.stop:
@@ -298,6 +303,8 @@ class PlantSimulator(Node):
             raise KeyboardInterrupt("the runner that started this node is gone")
         idle = None if step or self.idle is _nothing else self.idle
         wait = 0.05 if idle is None else 0.001
+        if direct:
+            self.taken_directly += self.take_arrived_directly()
         while not done():
             if idle is not None:
                 idle(None)
@@ -316,8 +323,21 @@ class PlantSimulator(Node):
                 return done()
             ex.spin_once(timeout_sec=min(left, wait))
             if direct:
-                self.commands_taken += self.take_arrived_commands()
+                self.taken_directly += self.take_arrived_directly()
         return True
+
+    def take_arrived_directly(self) -> int:
+        """
+        Take the states arrived at this process's modules, then the commands arrived here.
+
+        The modules' callbacks run on their states (:attr:`local_state_takers`), which
+        publish their commands; then :meth:`take_arrived_commands`. Return how many
+        messages were taken.
+        """
+        took = 0
+        for take in self.local_state_takers:
+            took += take()
+        return took + self.take_arrived_commands()
 
     def take_arrived_commands(self) -> int:
         """

@@ -404,7 +404,7 @@ class Realtime(Stepper):
         spin_once, idle = sim.ex.spin_once, sim.idle
         later: deque = deque()  # shared: work that can wait for spare time (_spare)
         behind = 0  # shared: steps since idle() last ran every callback that was due
-        owed = 0  # shared: the other nodes' callbacks of messages this step sent them
+        owed = 0  # shared: executor turns left for spare time (_OWED_AT_MOST)
         knots_left = shared  # shared: reference rows that solve the IK are left for spare time
         while k < steps:
             tick = start + k * h
@@ -429,8 +429,9 @@ class Realtime(Stepper):
                                 knots_left = sim.reference_in_spare_time(k - k0)
                             elif later and tick - now > _LATER_NEEDS_S:
                                 later.popleft()()
-                            else:
+                            else:  # an owed turn (queued: at once), or a wait for one
                                 spin_once(timeout_sec=tick - now - 2e-4)
+                                owed -= owed > 0
                         now = time.perf_counter()
                 else:
                     time.sleep(max(0.0, tick - now - 2e-4))
@@ -465,9 +466,10 @@ class Realtime(Stepper):
                 direct=shared,
             )
             now = time.perf_counter()
-            # what was queued before the states has run; the events of the commands taken
-            # directly are still queued, ahead of what this step sends
-            owed, sim.commands_taken = sim.commands_taken, 0
+            # the events of the states and commands taken directly are still queued; they,
+            # and what this step sends the modules, wait for spare time (or _OWED_AT_MOST)
+            owed += sim.taken_directly
+            sim.taken_directly = 0
             if shared and sim.publish_clock(k_ns):  # after the commands: the modules' clock
                 owed += n  # callbacks, queued after their states, would run before them
             for i in range(n):
@@ -502,8 +504,11 @@ class Realtime(Stepper):
                     # 10th) are computed ahead in spare time where it allows (knots_left)
                     owed += sim.send_ahead(k + 1 - k0)
                     knots_left = True
-                while owed:  # the modules' callbacks of this step's clock and chunks: before
-                    owed -= 1  # the recorder's, or the next states would queue behind them
+                # the next step's states and commands are taken directly, whatever is queued
+                # before them (finding 17): the turns run in the spare time before a tick,
+                # here only what a run of steps without any left past _OWED_AT_MOST
+                while owed > _OWED_AT_MOST:
+                    owed -= 1
                     spin_once(timeout_sec=0.0)
             sim.episodes.flush()
             sim.progress(k, steps, last)
@@ -573,6 +578,10 @@ _KNOT_NEEDS_S = 6e-4
 #: realtime in one process: steps without spare time after which the callbacks left for
 #: ``idle`` (the recorder's) run anyway, late as the step then is (about 12 messages a step)
 _IDLE_AT_LEAST_EVERY = 10
+#: realtime in one process: the executor's turns a step may leave for the spare time before a
+#: later tick (the events of the messages taken directly, which find nothing, and the modules'
+#: callbacks of the clock and of the reference chunks); past it they run after the outputs
+_OWED_AT_MOST = 32
 
 
 _NCPU = os.cpu_count() or 1
