@@ -441,20 +441,16 @@ class _Replay:
         """
         Publish, in file order, each recorded reference chunk not sent yet that begins by step k.
 
-        Then wait until the modules have them, before step k's state: the chunks and the states
-        travel on different topics (as the simulator does at an episode's start).
+        Before step k's state, without waiting for the modules' acknowledgements: a state that
+        comes before its step's sample waits in the module until the chunk is in
+        (``ModuleController.on_state``), as it does in a run. A reliable writer's wait for them
+        lasted until the next heartbeat, up to about 3 s per chunk and module here.
         """
-        from rclpy.duration import Duration
-
         for pub, recorded, sent in chunks:
-            out = False
             for i, (first, data) in enumerate(recorded):
                 if first <= k and (id(recorded), i) not in sent:
                     sent.add((id(recorded), i))
                     pub.publish(data)
-                    out = True
-            if out:
-                pub.wait_for_all_acked(Duration(seconds=self.timeout_s))
 
     def spin(self, done: Callable[[], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
