@@ -404,6 +404,8 @@ class _Replay:
         self.pub_state: Dict[str, object] = {}
         self.pub_ref: Dict[str, object] = {}
         self.answer: Dict[str, tuple] = {}  # module -> (stamp ns, CDR bytes) of its latest command
+        #: id of a reference publisher -> header.stamp (ns) of the last chunk it sent
+        self.reference_starts: Dict[int, int] = {}
         self.procs: Dict[str, tuple] = {}  # module -> (recorded instance, runner.Proc)
         self.params_dir = logdir / "params"
         self.params_dir.mkdir(parents=True, exist_ok=True)
@@ -441,16 +443,30 @@ class _Replay:
         """
         Publish, in file order, each recorded reference chunk not sent yet that begins by step k.
 
-        Before step k's state, without waiting for the modules' acknowledgements: a state that
-        comes before its step's sample waits in the module until the chunk is in
-        (``ModuleController.on_state``), as it does in a run. A reliable writer's wait for them
-        lasted until the next heartbeat, up to about 3 s per chunk and module here.
+        Before step k's state. A chunk that starts a reference episode (its ``header.stamp``
+        differs from the last one sent on that topic) is waited for until the module has
+        acknowledged it, as the simulator does at an episode's start: a node kept across a
+        re-assembly still holds samples of the old episode for the new one's first steps,
+        which the new chunk drops, and the state travels on another topic (about 3 s, until the
+        writer's next heartbeat, once for all modules). Within an episode a
+        state that comes before its step's sample waits in the module until the chunk is in
+        (``ModuleController.on_state``), so those chunks are not waited for.
         """
+        from rclpy.duration import Duration
+
+        starts = self.reference_starts
+        waits = []  # every module's chunk goes out before the first wait: the waits overlap
         for pub, recorded, sent in chunks:
             for i, (first, data) in enumerate(recorded):
                 if first <= k and (id(recorded), i) not in sent:
                     sent.add((id(recorded), i))
                     pub.publish(data)
+                    start = _stamp_ns(data)
+                    if starts.get(id(pub)) != start:
+                        starts[id(pub)] = start
+                        waits.append(pub)
+        for pub in waits:
+            pub.wait_for_all_acked(Duration(seconds=self.timeout_s))
 
     def spin(self, done: Callable[[], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s

@@ -456,3 +456,57 @@ def test_bad_input_exits_2_with_one_line(tmp_path, rec_a):
     assert "--verify-steps" in _one_error_line(
         verify(tmp_path, rec_a, "--verify-steps", "x", name="steps")
     )
+
+
+def test_only_a_chunk_that_starts_a_reference_episode_is_waited_for():
+    """
+    ``send_chunks`` waits only for a chunk whose ``header.stamp`` is new on its topic.
+
+    Every chunk due goes out first; the waits for acknowledgements come after all of them, and
+    only for a chunk that starts a reference episode. Such a chunk drops the old episode's
+    samples in a node kept across a re-assembly, and must be in before the episode's first
+    state; within an episode the module waits for its sample itself (test_module_node.py), and
+    a wait lasts until the writer's next heartbeat (3 s).
+    """
+    import struct
+    import types
+
+    from reconfig_insmc.verify import _Replay
+
+    log = []
+
+    class _Pub:
+        def __init__(self, name):
+            self.name = name
+
+        def publish(self, data):
+            log.append(("publish", self.name, data))
+
+        def wait_for_all_acked(self, timeout):
+            log.append(("wait", self.name, None))
+            return True
+
+    def chunk(start_ns, tag):
+        return b"\x00\x01\x00\x00" + struct.pack("<iI", *divmod(start_ns, 10**9)) + tag
+
+    c0, c1, c2 = chunk(0, b"0"), chunk(0, b"1"), chunk(150 * 10**6, b"2")
+    d0 = chunk(0, b"d0")
+    sent = set()
+    p1, p2 = _Pub("joint1"), _Pub("joint2")
+    chunks = [(p1, [(0, c0), (100, c1), (150, c2)], sent), (p2, [(0, d0)], sent)]
+    replay = types.SimpleNamespace(reference_starts={}, timeout_s=5.0)
+    send = _Replay.send_chunks.__get__(replay)
+    send(chunks, 0)
+    assert log == [
+        ("publish", "joint1", c0), ("publish", "joint2", d0),
+        ("wait", "joint1", None), ("wait", "joint2", None),
+    ]
+    log.clear()
+    send(chunks, 120)  # within the episode: no wait
+    assert log == [("publish", "joint1", c1)]
+    log.clear()
+    send(chunks, 150)  # a new reference episode of joint1: waited for
+    assert log == [("publish", "joint1", c2), ("wait", "joint1", None)]
+    log.clear()
+    send(chunks, 151)
+    assert log == []
