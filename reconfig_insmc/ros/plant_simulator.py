@@ -498,7 +498,8 @@ class PlantSimulator(Node):
         )
         self.ahead.ahead(min(2 * self.chunks.n, self.chunks.steps))
         self.send_chunks(0)
-        self._wait_acked(self.pub_ref, float(self.p["step_timeout_s"]))
+        if k > 0:  # a node kept from the episode before still holds its samples
+            self._wait_acked(self.pub_ref, float(self.p["step_timeout_s"]))
         types = ", ".join(f"{n}:{m.type_name}" for n, m in zip(self.names, self.cfg.modules))
         self.get_logger().info(
             f"episode {ep['episode']} at t = {k * self.core.h:.4f} s: configuration "
@@ -713,10 +714,15 @@ class PlantSimulator(Node):
 
     def _wait_acked(self, pubs, timeout_s: float) -> None:
         """
-        Wait until the modules have the episode's first chunks, before its first state.
+        Wait until the modules have a later episode's first chunks, before its first state.
 
-        The chunks and the states travel on different topics, whose order of arrival DDS does
-        not guarantee: a module that got a state first would wait for its reference anyway.
+        A module node kept across the re-assembly still holds samples of the episode before for
+        the new one's first steps (sent two chunks ahead); the new chunk drops them. The chunks
+        and the states travel on different topics, whose order of arrival DDS does not
+        guarantee: a state that came first would be computed with the old sample. An episode
+        at step 0 has no such samples, and a state that comes before its sample waits in the
+        module for it; its wait is left out (each lasts until the writer's next heartbeat,
+        2-3 s with one process per node).
         """
         from rclpy.duration import Duration as RclDuration
 
