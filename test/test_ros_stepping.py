@@ -968,3 +968,36 @@ def test_realtime_rate_counts_the_stepping_not_the_lead_in_and_the_drain():
     assert stepping >= (steps - 1) * 1e-3
     if stats["overruns"] == 0:
         assert stepping < steps * 1e-3 + 1e-3
+
+
+@pytest.mark.parametrize("k,waits", [(0, False), (2500, True)])
+def test_an_episode_waits_for_its_first_chunks_to_be_acknowledged_only_after_step_0(
+    monkeypatch, k, waits
+):
+    """
+    ``begin_episode``: at a re-assembly the first chunks are waited for before the first state.
+
+    A module node kept from the episode before still holds that episode's samples for the new
+    one's first steps; a state that came before the new chunks would be computed with them.
+    At step 0 no module holds any, and the wait (until the writer's next heartbeat, 2-3 s with
+    one process per node) is left out.
+    """
+    from reconfig_insmc.ros import plant_simulator as ps
+
+    log = []
+    chunks = types.SimpleNamespace(n=100, steps=10**4)
+    monkeypatch.setattr(ps, "ReferenceChunks", lambda *a: chunks)
+    sim = types.SimpleNamespace(
+        episodes=types.SimpleNamespace(begin=lambda *a: {"episode": 1}),
+        modules=types.SimpleNamespace(serial=0, running={}), names=["joint1", "joint2"],
+        take_module=lambda n: None, publish_description=lambda: None, total_steps=10**4,
+        core=types.SimpleNamespace(period_ns=10**6, h=1e-3), cfg=types.SimpleNamespace(
+            name="A", modules=[types.SimpleNamespace(type_name="t")] * 2),
+        ahead=types.SimpleNamespace(ahead=lambda j: None), p={"step_timeout_s": 0.5, "mode": "x"},
+        send_chunks=lambda j: log.append(("sent", j)), pub_ref=["p1", "p2"],
+        _wait_acked=lambda pubs, timeout: log.append(("wait", tuple(pubs))),
+        get_logger=lambda: types.SimpleNamespace(info=lambda *_: None),
+        status=lambda *a: log.append(("status",)),
+    )
+    ps.PlantSimulator.begin_episode(sim, k, "why")
+    assert log == [("sent", 0)] + [("wait", ("p1", "p2"))] * waits + [("status",)]
