@@ -359,16 +359,15 @@ def test_the_recorder_records_what_has_arrived_and_stops_at_the_deadline():
     assert record(None) is True and len(slow.got) == 100 and not slow.waiting
 
 
-def test_the_host_hands_the_simulator_its_modules_state_takers(monkeypatch):
+def test_the_host_hands_the_simulator_its_modules_state_subscriptions(monkeypatch):
     """
-    ``run_host``: the simulator gets each module node's state taker, not the recorder's.
+    ``run_host``: the simulator gets each module node's ``state`` subscription, not the recorder's.
 
     A realtime step then runs the modules on their states from its own thread (finding 17);
     the modules stay in the executor for the rest (their reference chunks, the clock).
     """
     from reconfig_insmc.ros import arm_host
     from reconfig_insmc.ros import common as rc
-    from reconfig_insmc.ros.module_controller import ModuleController
 
     seen = {}
 
@@ -384,8 +383,6 @@ def test_the_host_hands_the_simulator_its_modules_state_takers(monkeypatch):
             super().__init__(*a, **kw)
             self.sub_state = _Sub(self.label, 2)
 
-        take_arrived_states = ModuleController.take_arrived_states
-
     class _Recorder(_Node):
         def record_arrived(self, deadline):
             return False
@@ -399,7 +396,7 @@ def test_the_host_hands_the_simulator_its_modules_state_takers(monkeypatch):
     class _Simulator(_Node):
         def run_process(self, stop, executor):
             seen["executor"] = [n.label for n in executor.nodes]
-            seen["took"] = [take() for take in self.local_state_takers]
+            seen["took"] = [rc.take_arrived(sub) for sub in self.local_state_subs]
             return 0
 
         def close_process(self, code):

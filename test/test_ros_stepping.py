@@ -538,7 +538,7 @@ def _deadline_sim():
         shares_executor=False,
         _episode_command_subs=[_CommandSub([b"a1", b"a2"], got), _CommandSub([b"b1"], got)],
     )
-    sim.local_state_takers = []
+    sim.local_state_subs = []
     sim.take_arrived_commands = ps.PlantSimulator.take_arrived_commands.__get__(sim)
     sim.take_arrived_directly = ps.PlantSimulator.take_arrived_directly.__get__(sim)
     sim.spin_until = ps.PlantSimulator.spin_until.__get__(sim)
@@ -571,7 +571,8 @@ def test_a_realtime_step_in_one_process_runs_its_modules_on_their_states_directl
     """
     ``direct``, with the process's modules (arm_host): their states are taken, then commands.
 
-    Each module's state taker runs its callback, which publishes its command; the commands
+    Each module's state subscription is taken, which runs its callback, which publishes its
+    command; the commands
     are then taken in the same pass, before any executor turn (finding 17), and every
     message taken counts in ``taken_directly``. A command sent by a module whose state
     comes only after an executor turn is taken after that turn.
@@ -581,19 +582,22 @@ def test_a_realtime_step_in_one_process_runs_its_modules_on_their_states_directl
     sim._episode_command_subs = [_CommandSub([], sim.got), _CommandSub([], sim.got)]
     order = []
 
-    def taker(i, states):
-        def take():
-            took = 0
-            while states:
-                order.append(("state", i, states.pop(0)))
-                sim._episode_command_subs[i].waiting.append(b"u%d" % i)  # its publish
-                took += 1
-            return took
+    class _StateSub:
+        """A module's state subscription: its callback publishes the module's command."""
 
-        return take
+        def __init__(self, i, waiting):
+            self.i, self.waiting, self.handle = i, waiting, self
+            self.msg_type, self.raw = object(), True
+
+        def take_message(self, msg_type, raw):
+            return (self.waiting.pop(0), None) if self.waiting else None
+
+        def callback(self, data):
+            order.append(("state", self.i, data))
+            sim._episode_command_subs[self.i].waiting.append(b"u%d" % self.i)  # its publish
 
     late = []  # module 2's state arrives with the executor's first turn
-    sim.local_state_takers = [taker(0, [b"x0"]), taker(1, late)]
+    sim.local_state_subs = [_StateSub(0, [b"x0"]), _StateSub(1, late)]
 
     def spin_once(timeout_sec=None):
         sim.ex.spins.append(timeout_sec)

@@ -7,9 +7,9 @@ topics, as when they run as processes (a module still sees only its own topics),
 share one process, one DDS participant and one thread. Messages between them are delivered
 in-process (Fast DDS intra-process delivery), and a step costs no context switch between
 processes. The simulator and the modules share one executor; a realtime step takes the
-modules' states itself (each module's ``take_arrived_states``, handed to the simulator as
-``local_state_takers``), so that a module computes as soon as its state is published, not at
-the executor's turn for it. No executor spins the recorder
+modules' states itself (each module node's ``state`` subscription, handed to the simulator
+as ``local_state_subs``, taken with rcl's take), so that a module computes as soon as its
+state is published, not at the executor's turn for it. No executor spins the recorder
 while the simulator runs: in the time a step leaves to spare (and after each lockstep step) the
 simulator's thread takes what has arrived on the recorder's subscriptions and records it
 (:meth:`McapRecorder.record_arrived`), so that its writes never come between a state and its
@@ -118,8 +118,8 @@ def run_host(plan: list[dict], stop: list) -> int:
                 executor.add_node(node)
         if recorder is not None:
             sim.idle = recorder.record_arrived
-        sim.local_state_takers = [
-            node.take_arrived_states for node in made if node is not sim and node is not recorder
+        sim.local_state_subs = [
+            node.sub_state for node in made if node is not sim and node is not recorder
         ]
         label = "simulator"
         code = sim.run_process(stop, executor) or rc.EXIT_OK

@@ -261,16 +261,6 @@ class ModuleController(Node):
         else:
             self.compute(k, meas, *ref)
 
-    def take_arrived_states(self) -> int:
-        """
-        Take the states that have arrived, with rcl's take, and run :meth:`on_state` on each.
-
-        What the executor does for ``state``, for a host that drives this node's step itself
-        (``arm_host``: the simulator's thread, as soon as it has published the states). Return
-        how many were taken.
-        """
-        return rc.take_arrived(self.sub_state)
-
     def on_reference(self, data: bytes) -> None:
         """
         Take a chunk of reference samples (serialized; docs/interfaces.md, "Reference").

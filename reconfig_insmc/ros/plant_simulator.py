@@ -153,10 +153,10 @@ class PlantSimulator(Node):
         #: an executor of their own): ``idle(deadline)`` (perf_counter; None: until none is
         #: due) runs them and returns whether any ran
         self.idle: Callable[[float | None], bool] = _nothing
-        #: the state takers of this process's module nodes (arm_host): each takes what has
-        #: arrived on its module's ``state`` with rcl's take, runs the module's callback on it
-        #: and returns how many it took (a step of ``spin_until(direct=True)`` calls them)
-        self.local_state_takers: list[Callable[[], int]] = []
+        #: the ``state`` subscriptions of this process's module nodes (arm_host): a step of
+        #: ``spin_until(direct=True)`` takes them with rcl's take, which runs the module's
+        #: callback on each state
+        self.local_state_subs: list = []
         self.stop: list = []  # a signal's name once SIGINT or SIGTERM arrived
         self.modules = ModuleSet(self.get_logger())
         self.create_subscription(
@@ -330,13 +330,11 @@ class PlantSimulator(Node):
         """
         Take the states arrived at this process's modules, then the commands arrived here.
 
-        The modules' callbacks run on their states (:attr:`local_state_takers`), which
+        The modules' callbacks run on their states (:attr:`local_state_subs`), which
         publish their commands; then :meth:`take_arrived_commands`. Return how many
         messages were taken.
         """
-        took = 0
-        for take in self.local_state_takers:
-            took += take()
+        took = sum(rc.take_arrived(sub) for sub in self.local_state_subs)
         return took + self.take_arrived_commands()
 
     def take_arrived_commands(self) -> int:

@@ -431,7 +431,8 @@ class Realtime(Stepper):
                                 later.popleft()()
                             else:  # an owed turn (queued: at once), or a wait for one
                                 spin_once(timeout_sec=tick - now - 2e-4)
-                                owed -= owed > 0
+                                if owed:
+                                    owed -= 1
                         now = time.perf_counter()
                 else:
                     time.sleep(max(0.0, tick - now - 2e-4))
