@@ -271,3 +271,34 @@ def test_controller_module_stays_light():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("cls", [INSMCController, SMCController])
+def test_finite_inputs_whose_sum_overflows_are_accepted(cfg_a, cls):
+    """The finite check sums the inputs first: a sum that overflows is checked one by one."""
+    m = cfg_a.modules[0]
+    c = cls(m.nominal, m.insmc if cls is INSMCController else m.smc, 1e-3)
+    big = 1.5e308
+    c.step(ModuleMeasurement(big, big, 0.0, 0.0), JointReference(big, 0.0, 0.0), 0.0)
+    assert math.isfinite(c.last_u)
+    with pytest.raises(MeasurementError, match=r"non-finite input: dq, ref.velocity$"):
+        c.step(ModuleMeasurement(0.0, math.inf, 0.0, 0.0), JointReference(0, -math.inf, 0), 0.0)
+
+
+def test_the_terms_are_named_as_the_step_computed_them(cfg_a):
+    """``terms`` names each value of the step: s2 = e2 + z2, u_raw = u0 + u1 + u2, {} before."""
+    m = cfg_a.modules[0]
+    c = INSMCController(m.nominal, m.insmc, 1e-3)
+    assert c.terms == {}
+    gam = m.nominal.gear_ratio
+    c.step(ModuleMeasurement(0.01, 0.0, 0.02 * gam, 0.1 * gam), JointReference(0, 0, 0), 0.0)
+    c.step(ModuleMeasurement(0.01, 0.0, 0.03 * gam, 0.2 * gam), JointReference(0, 0.1, 0), 1e-3)
+    T = c.terms
+    assert set(T) == set(INSMCController.TERM_NAMES) and len(T) == 18
+    assert T["e1"] == pytest.approx(0.03, abs=1e-15)
+    assert T["de1"] == pytest.approx(0.1, abs=1e-15)
+    assert T["s1"] == T["e1"] + T["z1"] and T["s2"] == T["e2"] + T["z2"]
+    assert T["u_raw"] == T["u0"] + T["u1"] + T["u2"]
+    assert T["u0"] == T["fhat"] + T["u01"] + T["yu0"]
+    c.reset()
+    assert c.terms == {}

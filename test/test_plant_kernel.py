@@ -263,3 +263,34 @@ def test_the_compiled_path_refuses_a_model_whose_q_and_v_index_differently():
     assert plant.model.nq != plant.model.nv
     with pytest.raises(RuntimeError, match="nq == nv"):
         plant._geometry()
+
+
+def test_the_entries_are_the_dispatchers_machine_code():
+    """
+    A plant steps with plant_kernel.entry's entries: the same bits as through numba's dispatch.
+
+    And an entry is only taken for the very argument types it was compiled for: other types
+    get the dispatching function back (which would compile or refuse them).
+    """
+    from reconfig_insmc.core import plant_kernel as kn
+
+    cfg = load_arm_config("c3")
+    plants = [Plant(cfg, compiled=True) for _ in range(2)]
+    dispatched = plants[1]
+    dispatching = (kn.stage, kn.next_stage, kn.last_stage)
+    assert all(f is not g for f, g in zip(dispatched._stages, dispatching))
+    dispatched._stages = dispatching
+    for p in plants:
+        p.consistent_initial_state(np.array(cfg.task.ik_guess), np.zeros(cfg.n))
+    h = cfg.simulation.control_period
+    for k in range(50):
+        u = [0.3 * math.sin(0.01 * k + i) for i in range(cfg.n)]
+        s = [p.step(u, k * h, (k + 1) * h) for p in plants]
+        assert s[0].constraint_force == s[1].constraint_force
+    assert np.array_equal(plants[0].x, plants[1].x)
+    assert not np.array_equal(plants[0].x, Plant(cfg).x)  # it moved
+    p = plants[0]
+    args = (p._w.astype(np.float32), 0, 0.0, p._zeros, p.nq, p._idx, p._par, p._drv)
+    assert kn.entry(kn.stage, args) is kn.stage
+    args = (p._w, 0, 0.0, p._zeros, p.nq, p._idx, p._par, p._drv)
+    assert kn.entry(kn.stage, args) is not kn.stage

@@ -89,3 +89,19 @@ def test_the_recorder_gives_the_stacked_rows():
         expected = np.array([row[key] for row in rows], dtype=float)
         assert out[key].shape == expected.shape and out[key].dtype == np.float64
         assert np.array_equal(out[key], expected), key
+
+
+def test_the_references_computed_ahead_are_the_row_by_row_ones(monkeypatch):
+    """``simulate`` computes the reference rows ahead in blocks: the same numbers as one by one."""
+    from reconfig_insmc.core import simulation
+
+    cfg = load_arm_config("b")
+    runs = []
+    for ahead in (1, 7, simulation.REFERENCE_AHEAD_STEPS):
+        monkeypatch.setattr(simulation, "REFERENCE_AHEAD_STEPS", ahead)
+        clear_shared_tracks()
+        runs.append(simulate(cfg, "insmc", 0.3)[0])
+    assert runs[0]["q_ref"].shape == (300, cfg.n)
+    for other in runs[1:]:
+        for key in ("q_ref", "dq_ref", "ddq_ref", "ee_ref", "q", "u"):
+            assert np.array_equal(runs[0][key], other[key]), key

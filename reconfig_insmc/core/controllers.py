@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from reconfig_insmc.core.friction import FrictionParams, friction_regressor, nominal_friction, sgn
 from reconfig_insmc.core.harmonic_drive import HALF_PI, HarmonicDriveParams, wave_generator_offset
@@ -77,13 +78,13 @@ class SMCGains:
     gain_nm: float
 
 
-@dataclass(frozen=True, slots=True)
-class ModuleMeasurement:
+class ModuleMeasurement(NamedTuple):
     """
     One module's encoders.
 
     Link angle q (rad) and rate (rad/s), motor angle theta_m (rad, motor side, before the gear)
-    and rate (rad/s).
+    and rate (rad/s). A named tuple, as :class:`JointReference`: immutable like a frozen
+    dataclass, and built in about a third of its time (a loop builds one a module and step).
     """
 
     q: float
@@ -92,8 +93,7 @@ class ModuleMeasurement:
     dtheta_m: float
 
 
-@dataclass(frozen=True, slots=True)
-class JointReference:
+class JointReference(NamedTuple):
     """The module's own reference y_r (rad), dy_r/dt (rad/s), d2y_r/dt2 (rad/s^2)."""
 
     position: float
@@ -167,6 +167,7 @@ def torque_estimate_clamped(
 
 
 def _check_finite(meas: ModuleMeasurement, ref: JointReference, t: float) -> None:
+    """Raise MeasurementError naming every non-finite input (one sum when all are finite)."""
     vals = (
         meas.q,
         meas.dq,
@@ -177,23 +178,26 @@ def _check_finite(meas: ModuleMeasurement, ref: JointReference, t: float) -> Non
         ref.acceleration,
         t,
     )
-    if not all(map(math.isfinite, vals)):
-        names = (
-            "q",
-            "dq",
-            "theta_m",
-            "dtheta_m",
-            "ref.position",
-            "ref.velocity",
-            "ref.acceleration",
-            "t",
-        )
-        bad = [n for n, v in zip(names, vals) if not math.isfinite(v)]
+    if math.isfinite(sum(vals)):  # all finite (a sum that overflows is checked one by one)
+        return
+    names = (
+        "q",
+        "dq",
+        "theta_m",
+        "dtheta_m",
+        "ref.position",
+        "ref.velocity",
+        "ref.acceleration",
+        "t",
+    )
+    bad = [n for n, v in zip(names, vals) if not math.isfinite(v)]
+    if bad:
         raise MeasurementError(f"non-finite input: {', '.join(bad)}")
 
 
 class _Base:
     kind = "base"
+    TERM_NAMES: tuple[str, ...] = ()  # the names of :attr:`terms`, in the order a step keeps them
 
     def __init__(self, nominal: NominalModel, period: float):
         if not (period > 0 and math.isfinite(period)):
@@ -206,9 +210,18 @@ class _Base:
     def reset(self) -> None:
         self.last_u = 0.0
         self.saturated = False
-        self.terms: dict[str, float] = {}
+        self._term_values: tuple[float, ...] = ()
         self._hd_out = False
         self._sat_on = False
+
+    @property
+    def terms(self) -> dict[str, float]:
+        """
+        Return the last step's terms by name (errors in rad, rad/s; torques in N m), {} before one.
+
+        A step keeps their values as a tuple; the dict is built only when asked for.
+        """
+        return dict(zip(self.TERM_NAMES, self._term_values))
 
     def _tau_hat(self, meas: ModuleMeasurement, theta: float, t: float) -> float:
         tau, out = torque_estimate_clamped(
@@ -271,6 +284,10 @@ class INSMCController(_Base):
     """
 
     kind = "insmc"
+    TERM_NAMES = (
+        "e1", "de1", "s1", "s2", "e2", "z1", "z2", "u0", "u1", "u2", "u01", "yu0", "fhat",
+        "tau_fc_hat", "reach", "st_prop", "st_int", "u_raw",
+    )
 
     def __init__(self, nominal: NominalModel, gains: INSMCGains, period: float):
         if gains.initialization not in INITIALIZATIONS:
@@ -330,26 +347,10 @@ class INSMCController(_Base):
         u2 = -binv * (self.kappa1 * phi1 + self.v)
         u_raw = u0 + u1 + u2
         u = self._limit(u_raw, t)
-        self.terms = {
-            "e1": e1,
-            "de1": de1,
-            "s1": s1,
-            "s2": s2,
-            "e2": e2,
-            "z1": self.z1,
-            "z2": self.z2,
-            "u0": u0,
-            "u1": u1,
-            "u2": u2,
-            "u01": u01,
-            "yu0": yu,
-            "fhat": fhat,
-            "tau_fc_hat": tau_hat,
-            "reach": reach,
-            "st_prop": self.kappa1 * phi1,
-            "st_int": self.v,
-            "u_raw": u_raw,
-        }
+        self._term_values = (
+            e1, de1, s1, s2, e2, self.z1, self.z2, u0, u1, u2, u01, yu, fhat, tau_hat, reach,
+            self.kappa1 * phi1, self.v, u_raw,
+        )
         # integrators, forward Euler over one control period
         self.z1 += h * (-e2 + g.k1 * e1)
         self.z2 += h * (
@@ -371,6 +372,7 @@ class SMCController(_Base):
     """
 
     kind = "smc"
+    TERM_NAMES = ("e1", "de1", "s", "fhat", "tau_fc_hat", "u_raw")
 
     def __init__(self, nominal: NominalModel, gains: SMCGains, period: float):
         self.g = gains
@@ -393,14 +395,7 @@ class SMCController(_Base):
             fhat + tau_hat / gamma + binv * (ref.acceleration - g.lam * de) - g.gain_nm * sgn(s)
         )
         u = self._limit(u_raw, t)
-        self.terms = {
-            "e1": e,
-            "de1": de,
-            "s": s,
-            "fhat": fhat,
-            "tau_fc_hat": tau_hat,
-            "u_raw": u_raw,
-        }
+        self._term_values = (e, de, s, fhat, tau_hat, u_raw)
         self.last_u = u
         return u
 

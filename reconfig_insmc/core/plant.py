@@ -202,7 +202,7 @@ class Plant:
             self._lf = kn.factor_array(self.nq)
             self._geo = self._geometry()
             self._ptr, self._views = self._data_addresses()
-            kn.warm_up(self._idx, self._par, self._drv, self._geo, self._ptr)
+            self._stages = kn.warm_up(self._idx, self._par, self._drv, self._geo, self._ptr)
 
     # ------------------------------------------------------------------ state
     def set_state(self, q_link, dq_link, theta_m, dtheta_m) -> None:
@@ -596,7 +596,7 @@ class Plant:
         hh = 0.5 * h
         h6 = h / 6.0
         kn, w, nq, model, data = self._kernel, self._w, self.nq, self.model, self.data
-        stage, next_stage, last_stage, terms = kn.stage, kn.next_stage, kn.last_stage, TERMS
+        (stage, next_stage, last_stage), terms = self._stages, TERMS  # plant_kernel.entry
         idx, par, drv, geo, lf = self._idx, self._par, self._drv, self._geo, self._lf
         ptr = self._ptr
         zeros = self._zeros

@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import carray, njit, types
+from numba import carray, njit, typeof, types
 from numba.extending import intrinsic
 
 from reconfig_insmc.core.config import ramped_sine
@@ -373,17 +373,40 @@ def factor_array(nq: int) -> np.ndarray:
     return np.zeros((nq + 1, max(nq, PEE + 3)))
 
 
-def warm_up(idx, par, drv, geo, ptr) -> None:
+def warm_up(idx, par, drv, geo, ptr) -> tuple:
     """
     Call the compiled functions once on copies of a plant's arrays (``ptr``: its data's).
 
     numba loads (or compiles) a function at its first call, 0.2-0.5 s even from its on-disk
     cache: at the plant's construction, not in the first step of a run. The plant's data must
     hold a ``computeAllTerms`` of some state (M positive definite).
+
+    Return the :func:`entry` of :func:`stage`, :func:`next_stage` and :func:`last_stage` for
+    the argument types of these calls, which are the plant's.
     """
     nq = geo.shape[0] - SUPPORT
     w, a, lf = work_array(nq), np.zeros(nq), factor_array(nq)
     d = drv.copy()
-    stage(w, 0, 0.0, a, nq, idx, par, d)
-    next_stage(w, 1, 0.0, idx, par, d, geo, ptr, 0.0, lf)
-    last_stage(w, 0.0, geo, ptr, 0.0, lf)
+    calls = (
+        (stage, (w, 0, 0.0, a, nq, idx, par, d)),
+        (next_stage, (w, 1, 0.0, idx, par, d, geo, ptr, 0.0, lf)),
+        (last_stage, (w, 0.0, geo, ptr, 0.0, lf)),
+    )
+    for fn, args in calls:
+        fn(*args)
+    return tuple(entry(fn, args) for fn, args in calls)
+
+
+def entry(fn, args: tuple):
+    """
+    Return the machine code's entry of ``fn`` for the types of ``args``; ``fn`` if it has none.
+
+    A call of a numba function first resolves its arguments' types to one of its compiled
+    versions: about 0.5 us of the 2.0 us a call of :func:`next_stage` takes here, ten of them
+    a control period. The entry skips that resolution and converts the arguments as the
+    compiled version's types say, unchecked: a caller passes arguments of the types of
+    ``args`` only (the plant: its own arrays, whose dtype, shape and layout never change, and
+    Python ints and floats where ``args`` has them).
+    """
+    compiled = fn.overloads.get(tuple(typeof(a) for a in args))
+    return fn if compiled is None else compiled.entry_point

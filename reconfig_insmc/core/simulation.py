@@ -112,6 +112,8 @@ class Recorder:
 
 
 REFERENCE_KNOT_STEPS = 10  # steps between exact IK solves (trajectory.KnotReference)
+#: simulate() computes the reference rows this many steps at a time, ahead of the loop's use
+REFERENCE_AHEAD_STEPS = 250
 
 
 class ReferenceTrack:
@@ -350,15 +352,23 @@ def simulate(
     Python's cyclic garbage collector is off during the loop, which makes no reference cycles
     (``test_simulation.py``): its full passes walk every object of the process (1e5 of them
     once numba and Pinocchio are imported) and took 60-100 ms, about every other 10 s run.
+
+    The reference rows (the track's IK at its knots and the interpolation between them) are
+    computed :data:`REFERENCE_AHEAD_STEPS` steps at a time, inside the timed loop, by the one
+    generator in the same order, so they are the numbers row by row would give; in one go the
+    IK's code and data stay in the processor's caches between the knots.
     """
     duration = cfg.simulation.duration if duration is None else duration
     loop = ClosedLoop(cfg, kind, share_reference=True)
     steps = int(round(duration / loop.h))
     rec = Recorder(cfg.n, steps)
+    ahead = REFERENCE_AHEAD_STEPS
     t_wall = time.perf_counter()
     aborted = None
     with collector_paused():
         for k in range(steps):
+            if k % ahead == 0:  # the next rows in one go, the same numbers: see simulate's doc
+                loop.track.row(min(k + ahead, steps) - 1)
             t, meas, refs = loop.observe(k)
             u = [c.step(m, r, t) for c, m, r in zip(loop.controllers, meas, refs)]
             try:
