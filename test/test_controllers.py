@@ -19,6 +19,7 @@ from reconfig_insmc.core.controllers import (
     vgsta_gains,
     vgsta_phi,
 )
+from reconfig_insmc.core.friction import nominal_friction
 from reconfig_insmc.core.plant import Plant
 
 
@@ -300,5 +301,34 @@ def test_the_terms_are_named_as_the_step_computed_them(cfg_a):
     assert T["s1"] == T["e1"] + T["z1"] and T["s2"] == T["e2"] + T["z2"]
     assert T["u_raw"] == T["u0"] + T["u1"] + T["u2"]
     assert T["u0"] == T["fhat"] + T["u01"] + T["yu0"]
+    # the terms that those sums cannot tell apart, each from its own law (eqs. 24, 29, 33)
+    g, fr = m.insmc, m.nominal.friction
+    dtheta = (0.2 * gam) / gam  # the step's own theta rate
+    assert T["fhat"] == nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
+    assert T["u01"] == -g.uncertainty_bound_nm * sat(T["s2"] / g.epsilon_boundary)
+    assert T["reach"] == g.k3 * sat(T["s2"] / g.epsilon_s)
+    assert T["st_prop"] == c.kappa1 * vgsta_phi(T["s2"], g.vgsta.kappa3)[0]
+    phi2 = vgsta_phi(T["s2"], g.vgsta.kappa3)[1]  # the integral before this step's update
+    assert T["st_int"] == pytest.approx(c.v - c.h * c.kappa2 * phi2, rel=1e-12, abs=1e-15)
     c.reset()
     assert c.terms == {}
+
+
+def test_the_smc_terms_are_named_as_the_step_computed_them(cfg_a):
+    """SMC's ``terms``: s = de + lam e, f_hat of eq. (24), u_raw its sum (derivation note)."""
+    m = cfg_a.modules[0]
+    c = SMCController(m.nominal, m.smc, 1e-3)
+    assert c.terms == {}
+    gam, fr = m.nominal.gear_ratio, m.nominal.friction
+    c.step(ModuleMeasurement(0.01, 0.0, 0.03 * gam, 0.2 * gam), JointReference(0, 0.1, 0.5), 0.0)
+    T = c.terms
+    assert list(T) == list(SMCController.TERM_NAMES) and len(T) == 6
+    dtheta = (0.2 * gam) / gam
+    assert T["e1"] == pytest.approx(0.03, abs=1e-15)
+    assert T["s"] == T["de1"] + m.smc.lam * T["e1"]
+    assert T["fhat"] == nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
+    binv = m.nominal.rotor_inertia * gam
+    assert T["u_raw"] == (
+        T["fhat"] + T["tau_fc_hat"] / gam + binv * (0.5 - m.smc.lam * T["de1"])
+        - m.smc.gain_nm * math.copysign(1.0, T["s"])
+    )
