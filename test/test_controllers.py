@@ -315,7 +315,7 @@ def test_the_terms_are_named_as_the_step_computed_them(cfg_a):
 
 
 def test_the_smc_terms_are_named_as_the_step_computed_them(cfg_a):
-    """SMC's ``terms``: s = de + lam e, f_hat of eq. (24), u_raw its sum (derivation note)."""
+    """The SMC terms: s = de + lam e, f_hat of eq. (24), u_raw their sum (derivation note)."""
     m = cfg_a.modules[0]
     c = SMCController(m.nominal, m.smc, 1e-3)
     assert c.terms == {}
