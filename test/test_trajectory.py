@@ -42,6 +42,52 @@ def test_references_meet_the_task_and_are_consistent(name):
     assert np.max(np.abs(dq)) > 0.05
 
 
+@pytest.mark.parametrize("name", ["a", "b", "c6"])
+def test_the_end_effector_view_is_the_frame_placement_pinocchio_computes(name):
+    """The generator's end effector (read by its view of the data): a fresh data's FK."""
+    import pinocchio as pin
+
+    gen = ReferenceGenerator(load_arm_config(name))
+    assert gen._p is not None  # this Pinocchio exposes the placement as a view
+    data = gen.model.createData()
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(-1.5, 1.5, gen.model.nq)
+        pin.framesForwardKinematics(gen.model, data, q)
+        assert np.array_equal(gen.end_effector(q), data.oMf[gen.arm.ee_frame].translation)
+        val = gen.targets(0.37)[0]
+        F, A = gen._residual(q, val)
+        J = pin.computeFrameJacobian(gen.model, data, q, gen.arm.ee_frame,
+                                     pin.LOCAL_WORLD_ALIGNED)[:3]
+        p = data.oMf[gen.arm.ee_frame].translation
+        assert np.array_equal(F[:2], gen.rows @ p - val[:2])
+        assert np.array_equal(A[:2], gen.rows @ J)
+
+
+def test_a_placement_that_is_a_copy_is_not_taken_for_a_view():
+    """A binding that returned copies of oMf: the check says so, and the lookup is used."""
+    import pinocchio as pin
+
+    from reconfig_insmc.core.trajectory import frame_translation_view
+
+    gen = ReferenceGenerator(load_arm_config("a"))
+
+    class CopyData(pin.Data):
+        @property
+        def oMf(self):
+            return [pin.SE3(x) for x in pin.Data.oMf.__get__(self)]
+
+    frame = gen.arm.ee_frame
+    assert frame_translation_view(gen.model, CopyData(gen.model), frame) is None
+    view = frame_translation_view(gen.model, gen.model.createData(), frame)
+    assert view is not None and not view.flags.owndata
+    slow = ReferenceGenerator(load_arm_config("a"))
+    slow._p = None  # the lookup each time: the same numbers
+    for t in (0.0, 0.5, 1.3, 2.0):
+        assert all(np.array_equal(x, y) for x, y in zip(gen(t), slow(t)))
+        assert np.array_equal(gen.end_effector(gen.q), slow.end_effector(slow.q))
+
+
 def test_the_direct_linear_algebra_is_numpys_to_the_bit():
     """_Linalg's solve, det and inv: np.linalg's numbers; a singular solve raises as it does."""
     from reconfig_insmc.core.trajectory import _linalg_errstate, _Linalg
@@ -78,6 +124,8 @@ def test_a_singular_newton_step_is_an_ik_error(monkeypatch):
     monkeypatch.setattr(gen, "_residual", singular)
     with pytest.raises(IKError, match="singular task Jacobian"):
         gen(0.0)
+    with pytest.raises(IKError, match="singular task Jacobian"):
+        gen.solve_position(0.0)
 
 
 def test_the_quintic_hermite_basis_reproduces_every_quintic():

@@ -69,6 +69,28 @@ class _Linalg:
                                                      np.linalg.inv))
 
 
+def frame_translation_view(model: pin.Model, data: pin.Data, frame: int):
+    """
+    Return ``data.oMf[frame].translation`` (m, world) as a view that follows the data, or None.
+
+    Looking the frame up costs about 2 us a call (eigenpy wraps the placement each time); the
+    view reads the same memory, which does not move while the data lives. Checked here
+    through a ``framesForwardKinematics`` at another configuration: a binding that returned a
+    copy gives None, and the caller looks the frame up each time instead.
+    """
+    view = data.oMf[frame].translation
+    if view.flags.owndata or view.dtype != np.float64 or view.shape != (3,):
+        return None
+    rng = np.random.default_rng(0)
+    pin.framesForwardKinematics(model, data, pin.neutral(model))
+    before = view.copy()
+    pin.framesForwardKinematics(model, data, rng.uniform(-1.0, 1.0, model.nq))
+    after = data.oMf[frame].translation
+    follows = np.array_equal(view, after) and not np.array_equal(before, after)
+    pin.framesForwardKinematics(model, data, pin.neutral(model))
+    return view if follows else None
+
+
 class IKError(RuntimeError):
     """The task cannot be met: the path leaves the workspace or crosses a singularity."""
 
@@ -92,25 +114,24 @@ class ReferenceGenerator:
         self._A = np.zeros((self.n, self.n))
         self._A[2:] = self.W
         self._zeros = np.zeros(self.n)
+        self._r_list = self.r.tolist()
+        self._zero_list = [0.0] * len(self.r)
         self._last = None
+        # the end effector's position (m) in the data, as a view that follows it (or None)
+        self._p = frame_translation_view(self.model, self.data, self.arm.ee_frame)
 
     def targets(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Task values, rates and accelerations at t: [d(t), s_d(t), r...]."""
-        d = self.cfg.constraint.wall(t)
-        s = self.cfg.task.path(t)
-        k = len(self.r)
-        val = np.empty(2 + k)
-        rate = np.zeros(2 + k)
-        acc = np.zeros(2 + k)
-        val[0], rate[0], acc[0] = d
-        val[1], rate[1], acc[1] = s
-        val[2:] = self.r
-        return val, rate, acc
+        d, dd, ddd = self.cfg.constraint.wall(t)
+        s, ds, dds = self.cfg.task.path(t)
+        zero = self._zero_list
+        return (np.array([d, s, *self._r_list]), np.array([dd, ds, *zero]),
+                np.array([ddd, dds, *zero]))
 
     def _residual(self, q: np.ndarray, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Task residual F(q) (m, rad) and task Jacobian A(q)."""
         J = pin.computeFrameJacobian(self.model, self.data, q, self.arm.ee_frame, WORLD)[:3]
-        p = self.data.oMf[self.arm.ee_frame].translation
+        p = self._p if self._p is not None else self.data.oMf[self.arm.ee_frame].translation
         A = self._A
         A[:2] = self.rows @ J
         F = np.empty(self.n)
@@ -121,10 +142,16 @@ class ReferenceGenerator:
 
     def solve_position(self, t: float) -> np.ndarray:
         """Link angles (rad) meeting the task at time t (Newton from the last solution)."""
-        return self._solve(t, self.targets(t)[0])[0]
+        with _linalg_errstate():
+            return self._solve(t, self.targets(t)[0])[0]
 
     def _solve(self, t: float, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Newton's method on the task at time t; (q, task Jacobian A at q)."""
+        """
+        Newton's method on the task at time t; (q, task Jacobian A at q).
+
+        Called within :func:`_linalg_errstate` (entering one costs about 3 us, so a solve
+        enters it once, not once per iteration).
+        """
         q = self._predict(t)
         solve = _Linalg.solve
         for _ in range(self.max_iter):
@@ -132,8 +159,7 @@ class ReferenceGenerator:
             if max(map(abs, F.tolist())) < self.tol:
                 break
             try:
-                with _linalg_errstate():
-                    q = q - solve(A, F)
+                q = q - solve(A, F)
             except np.linalg.LinAlgError:
                 raise IKError(f"singular task Jacobian at t = {t:.4f} s, q = {q}") from None
         else:
@@ -155,16 +181,16 @@ class ReferenceGenerator:
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(y_r, dy_r, d2y_r) of all modules at time t (s)."""
         val, rate, acc = self.targets(t)
-        q, A = self._solve(t, val)  # A: the task Jacobian of the last Newton iterate, at q
-        # a singular task matrix means the path crosses a singularity of the arm
-        scale = math.prod(math.sqrt(sum(a * a for a in row)) for row in A.tolist())
-        det = abs(float(_Linalg.det(A)))
-        if not det > 1e-8 * scale:
-            raise IKError(
-                f"task Jacobian is near-singular at t = {t:.4f} s "
-                f"(|det| / row norms = {det / scale:.3g})"
-            )
         with _linalg_errstate():
+            q, A = self._solve(t, val)  # A: the task Jacobian of the last Newton iterate, at q
+            # a singular task matrix means the path crosses a singularity of the arm
+            scale = math.prod(math.sqrt(sum(a * a for a in row)) for row in A.tolist())
+            det = abs(float(_Linalg.det(A)))
+            if not det > 1e-8 * scale:
+                raise IKError(
+                    f"task Jacobian is near-singular at t = {t:.4f} s "
+                    f"(|det| / row norms = {det / scale:.3g})"
+                )
             Ainv = _Linalg.inv(A)
         dq = Ainv @ rate
         pin.forwardKinematics(self.model, self.data, q, dq, self._zeros)
@@ -179,6 +205,8 @@ class ReferenceGenerator:
     def end_effector(self, q: np.ndarray) -> np.ndarray:
         """End-effector position (m, world) at link angles q."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        if self._p is not None:
+            return self._p.copy()
         return self.data.oMf[self.arm.ee_frame].translation.copy()
 
 
