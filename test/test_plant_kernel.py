@@ -277,7 +277,7 @@ def test_the_entries_are_the_dispatchers_machine_code():
     cfg = load_arm_config("c3")
     plants = [Plant(cfg, compiled=True) for _ in range(2)]
     dispatched = plants[1]
-    dispatching = (kn.stage, kn.next_stage, kn.last_stage)
+    dispatching = (kn.first_stage_at, kn.next_stage_at, kn.last_stage_at)
     assert all(f is not g for f, g in zip(dispatched._stages, dispatching))
     dispatched._stages = dispatching
     for p in plants:
@@ -294,3 +294,64 @@ def test_the_entries_are_the_dispatchers_machine_code():
     assert kn.entry(kn.stage, args) is kn.stage
     args = (p._w, 0, 0.0, p._zeros, p.nq, p._idx, p._par, p._drv)
     assert kn.entry(kn.stage, args) is not kn.stage
+
+
+def _integrate_with_array_arguments(p, tau, t0, t1):
+    """Plant._integrate_compiled as it was: the kernel's functions called with the arrays."""
+    from reconfig_insmc.core import plant_kernel as kn
+    import pinocchio as pin
+
+    n, nq, w = p.substeps, p.nq, p._w
+    h = (t1 - t0) / n
+    hh, h6 = 0.5 * h, h / 6.0
+    q, v = p._xs[:nq], p._xs[nq:]
+    w[kn.X] = p.x
+    w[kn.TAU, :p.n] = tau
+    for j in range(n):
+        t = t0 + j * h
+        assert kn.stage(w, 0, 0.0, p._zeros, nq, p._idx, p._par, p._drv)[0] == 0
+        for s, c, ts in ((1, hh, t), (2, hh, t + hh), (3, h, t + hh)):
+            pin.computeAllTerms(p.model, p.data, q, v)
+            code = kn.next_stage(w, s, c, p._idx, p._par, p._drv, p._geo, p._ptr, ts, p._lf)
+            assert code[0] == 0
+        pin.computeAllTerms(p.model, p.data, q, v)
+        kn.last_stage(w, h6, p._geo, p._ptr, t + h, p._lf)
+    p.x = w[kn.X].copy()
+    p.t = t1
+
+
+@pytest.mark.parametrize("name", ["a", "c6"])
+def test_the_context_reaches_the_plants_own_arrays(name):
+    """
+    The stages called with the context (one argument) equal the stages called with the arrays.
+
+    Bit for bit, state and drive states, over 200 periods of a closed-loop-like drive; a
+    context pointing at another plant's arrays would move that plant instead.
+    """
+    cfg = load_arm_config(name)
+    a, b = Plant(cfg, compiled=True), Plant(cfg, compiled=True)
+    for p in (a, b):
+        p.consistent_initial_state(np.array(cfg.task.ik_guess), np.zeros(cfg.n))
+    h = cfg.simulation.control_period
+    for k in range(200):
+        u = [0.4 * math.sin(0.02 * k + i) for i in range(cfg.n)]
+        a._integrate_compiled(a.saturate(u, k * h), k * h, (k + 1) * h)
+        _integrate_with_array_arguments(b, b.saturate(u, k * h), k * h, (k + 1) * h)
+        assert np.array_equal(a.x, b.x)
+    assert np.array_equal(a._drv, b._drv)
+    assert not np.array_equal(a.x, Plant(cfg).x)  # it moved
+
+
+def test_a_context_refuses_arrays_of_another_layout():
+    """Wrong dtype, shape or memory order: the addresses would be read wrongly, so refused."""
+    from reconfig_insmc.core import plant_kernel as kn
+
+    p = Plant(load_arm_config("a"), compiled=True)
+    good = (p._w, p._idx, p._par, p._drv, p._geo, p._lf, p._ptr)
+    assert kn.context(*good).tolist()[:7] == p._ptr.tolist()
+    for i, bad in ((0, np.asfortranarray(p._w)), (1, p._idx.astype(np.int32)),
+                   (3, p._drv[:, :3]), (5, p._lf[:-1])):
+        args = list(good)
+        args[i] = bad
+        with pytest.raises(ValueError, match="C-contiguous"):
+            kn.context(*args)

@@ -203,6 +203,10 @@ class Plant:
             self._geo = self._geometry()
             self._ptr, self._views = self._data_addresses()
             self._stages = kn.warm_up(self._idx, self._par, self._drv, self._geo, self._ptr)
+            # the addresses of the arrays above, for the stages' one argument: they are the
+            # plant's for its whole life and never replaced (only written in place)
+            self._ctx = kn.context(self._w, self._idx, self._par, self._drv, self._geo,
+                                   self._lf, self._ptr)
 
     # ------------------------------------------------------------------ state
     def set_state(self, q_link, dq_link, theta_m, dtheta_m) -> None:
@@ -596,10 +600,10 @@ class Plant:
         hh = 0.5 * h
         h6 = h / 6.0
         kn, w, nq, model, data = self._kernel, self._w, self.nq, self.model, self.data
-        (stage, next_stage, last_stage), terms = self._stages, TERMS  # plant_kernel.entry
-        idx, par, drv, geo, lf = self._idx, self._par, self._drv, self._geo, self._lf
-        ptr = self._ptr
-        zeros = self._zeros
+        # plant_kernel.entry of first_stage_at, next_stage_at, last_stage_at: one argument,
+        # the context of the plant's arrays, instead of seven arrays a call
+        (stage, next_stage, last_stage), terms = self._stages, TERMS
+        ctx, drv = self._ctx, self._drv
         q, v = self._xs[:nq], self._xs[nq:]  # views of the work array
         w[kn.X] = self.x
         w[kn.TAU, :self.n] = tau
@@ -607,20 +611,20 @@ class Plant:
         for j in range(n):
             t = t0 + j * h
             self.t = t
-            code, dth = stage(w, 0, 0.0, zeros, nq, idx, par, drv)
+            code, dth = stage(ctx)
             if code:
                 self._overload(code, dth)
             if first is None:
                 taus = drv[:, 0].tolist()
             for s, c, ts in ((1, hh, t), (2, hh, t + hh), (3, h, t + hh)):  # solve s - 1 at ts
                 terms(model, data, q, v)
-                code, dth = next_stage(w, s, c, idx, par, drv, geo, ptr, ts, lf)
+                code, dth = next_stage(ctx, s, c, ts)
                 if first is None:  # the first evaluation's report, solved in that call
                     first = self._compiled_report(taus)
                 if code:
                     self._overload(code, dth)
             terms(model, data, q, v)
-            last_stage(w, h6, geo, ptr, t + h, lf)
+            last_stage(ctx, h6, t + h)
             self.plant_steps += 1
         self._accept(w[kn.X].copy(), t1)
         return first

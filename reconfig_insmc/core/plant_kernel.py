@@ -32,8 +32,11 @@ Layout of the arrays (one row per module):
   data (``Plant._data_addresses``).
 
 Few arrays per call: numba unboxes each array argument of a call from Python, 0.07-0.13 us
-apiece, and the plant makes 8 calls a period; reading Pinocchio's seven arrays by address
-instead of passing their views saves about 1 us a call.
+apiece, and the plant makes 10 calls a period. Pinocchio's seven arrays are read by address
+instead of passed as views, and so are the plant's own: the plant steps with
+:func:`first_stage_at`, :func:`next_stage_at` and :func:`last_stage_at`, whose one array
+argument is the :func:`context` of all of them (a call of :func:`next_stage` 1.48 us, of
+:func:`next_stage_at` 0.84 us, for A).
 """
 
 from __future__ import annotations
@@ -340,6 +343,88 @@ def last_stage(w, h6, geo, ptr, t, lf):
     finish(w, w[ACC], w.shape[1] // 2, h6)
 
 
+@intrinsic
+def _at_int(typingctx, address):
+    """Return the int64 pointer at an integer address (the plant's ``idx``)."""
+    sig = types.CPointer(types.int64)(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+# the context array (:func:`context`): the addresses of Pinocchio's seven arrays (as ``ptr``),
+# then those of the plant's own arrays, then nq and n
+CTX_W, CTX_IDX, CTX_PAR, CTX_DRV, CTX_GEO, CTX_LF, CTX_NQ, CTX_N = range(7, 15)
+CTX_SIZE = 15
+
+
+@njit(cache=True)
+def _plant_arrays(ctx):
+    """Return (w, idx, par, drv, geo, lf) of the plant whose :func:`context` ``ctx`` is."""
+    nq, n = ctx[CTX_NQ], ctx[CTX_N]
+    w = carray(_at(ctx[CTX_W]), (WORK_ROWS, 2 * nq))
+    idx = carray(_at_int(ctx[CTX_IDX]), (n, 3))
+    par = carray(_at(ctx[CTX_PAR]), (n, NPAR))
+    drv = carray(_at(ctx[CTX_DRV]), (n, 4))
+    geo = carray(_at(ctx[CTX_GEO]), (SUPPORT + nq,))
+    lf = carray(_at(ctx[CTX_LF]), (nq + 1, max(nq, PEE + 3)))
+    return w, idx, par, drv, geo, lf
+
+
+@njit(cache=True)
+def first_stage_at(ctx):
+    """:func:`stage` 0 of the plant of ``ctx``: the forces at the step's start state."""
+    w, idx, par, drv, geo, lf = _plant_arrays(ctx)
+    return stage(w, 0, 0.0, w[ACC], w.shape[1] // 2, idx, par, drv)
+
+
+@njit(cache=True)
+def next_stage_at(ctx, s, c, t):
+    """:func:`next_stage` of the plant of ``ctx``."""
+    w, idx, par, drv, geo, lf = _plant_arrays(ctx)
+    return next_stage(w, s, c, idx, par, drv, geo, ctx, t, lf)
+
+
+@njit(cache=True)
+def last_stage_at(ctx, h6, t):
+    """:func:`last_stage` of the plant of ``ctx``."""
+    w, idx, par, drv, geo, lf = _plant_arrays(ctx)
+    last_stage(w, h6, geo, ctx, t, lf)
+
+
+def context(w, idx, par, drv, geo, lf, ptr) -> np.ndarray:
+    """
+    Return the context array of a plant's arrays: one argument for the ``*_at`` functions.
+
+    numba unboxes every array argument of a call from Python (0.07-0.13 us apiece); the
+    ``*_at`` functions take one array, this one, and find the plant's others at the addresses
+    it holds, as :func:`acceleration` finds Pinocchio's (``ptr``, its first seven entries).
+    The arrays must live as long as the context and never be replaced (the plant keeps them
+    as its own for its whole life); their dtype, shape and C layout are checked here.
+    """
+    nq = w.shape[1] // 2
+    n = idx.shape[0]
+    expect = (
+        (w, np.float64, (WORK_ROWS, 2 * nq)), (idx, np.int64, (n, 3)),
+        (par, np.float64, (n, NPAR)), (drv, np.float64, (n, 4)),
+        (geo, np.float64, (SUPPORT + nq,)), (lf, np.float64, (nq + 1, max(nq, PEE + 3))),
+        (ptr, np.int64, (7,)),
+    )
+    for a, dtype, shape in expect:
+        if a.dtype != dtype or a.shape != shape or not a.flags.c_contiguous:
+            raise ValueError(
+                f"plant_kernel.context: an array of {a.dtype} {a.shape} where a C-contiguous "
+                f"{np.dtype(dtype)} {shape} was expected"
+            )
+    ctx = np.zeros(CTX_SIZE, dtype=np.int64)
+    ctx[:7] = ptr
+    ctx[CTX_W:CTX_NQ] = [a.ctypes.data for a in (w, idx, par, drv, geo, lf)]
+    ctx[CTX_NQ], ctx[CTX_N] = nq, n
+    return ctx
+
+
 def work_array(nq: int) -> np.ndarray:
     """Return a zeroed work array of one RK4 step for nq coordinates (the layout above)."""
     return np.zeros((WORK_ROWS, 2 * nq))
@@ -381,8 +466,8 @@ def warm_up(idx, par, drv, geo, ptr) -> tuple:
     cache: at the plant's construction, not in the first step of a run. The plant's data must
     hold a ``computeAllTerms`` of some state (M positive definite).
 
-    Return the :func:`entry` of :func:`stage`, :func:`next_stage` and :func:`last_stage` for
-    the argument types of these calls, which are the plant's.
+    Return the :func:`entry` of :func:`first_stage_at`, :func:`next_stage_at` and
+    :func:`last_stage_at` for the argument types of these calls, which are the plant's.
     """
     nq = geo.shape[0] - SUPPORT
     w, a, lf = work_array(nq), np.zeros(nq), factor_array(nq)
@@ -392,6 +477,12 @@ def warm_up(idx, par, drv, geo, ptr) -> tuple:
         (next_stage, (w, 1, 0.0, idx, par, d, geo, ptr, 0.0, lf)),
         (last_stage, (w, 0.0, geo, ptr, 0.0, lf)),
     )
+    for fn, args in calls:
+        fn(*args)
+    w, d, lf = work_array(nq), drv.copy(), factor_array(nq)  # alive while ctx is used
+    ctx = context(w, idx, par, d, geo, lf, ptr)
+    calls = ((first_stage_at, (ctx,)), (next_stage_at, (ctx, 1, 0.0, 0.0)),
+             (last_stage_at, (ctx, 0.0, 0.0)))
     for fn, args in calls:
         fn(*args)
     return tuple(entry(fn, args) for fn, args in calls)
