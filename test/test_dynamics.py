@@ -243,7 +243,7 @@ def test_shared_references_are_those_of_a_fresh_generator(cfg_a, cfg_b):
         t, meas, refs = loop.observe(k)
         u = [c.step(m, r, t) for c, m, r in zip(loop.controllers, meas, refs)]
         row = loop.apply(k, u, meas)
-        assert row["q"] == list(again["q"][k]) and row["lambda"] == again["lambda"][k]
+        assert list(row["q"]) == list(again["q"][k]) and row["lambda"] == again["lambda"][k]
     heavier = conftest_replace_modules(cfg_a, link_mass=3.0)
     assert reference_key(heavier) == reference_key(cfg_a)
     assert reference_key(cfg_b) != reference_key(cfg_a)

@@ -65,6 +65,26 @@ SERIES = {  # the recorded time series and the shape of one row (n: one value pe
 }
 
 
+def _floats(v):
+    """Return a row's value as a list of floats if it is an array (not a numpy scalar each)."""
+    return v.tolist() if type(v) is np.ndarray else v
+
+
+def flat_row(r: dict) -> list:
+    """
+    Return one step's row as a flat list, in the columns of :data:`SERIES`.
+
+    The keys written out in SERIES's order: a loop over the keys took twice as long (about
+    7 us a step of A, in a loop that takes 100).
+    """
+    f = _floats
+    return [
+        r["t"], *f(r["q"]), *f(r["dq"]), *f(r["theta_m"]), *f(r["dtheta_m"]), *f(r["q_ref"]),
+        *f(r["dq_ref"]), *f(r["ddq_ref"]), *f(r["u"]), *f(r["tau_fc"]), r["lambda"],
+        r["phi"], r["dphi"], *f(r["ee"]), *f(r["ee_ref"]),
+    ]
+
+
 class Recorder:
     """
     Time series of a run, a row a step, in one preallocated float64 table.
@@ -83,22 +103,15 @@ class Recorder:
             shape = tuple(n if d == "n" else d for d in shape)
             self._layout.append((key, col, shape))
             col += math.prod(shape)
-        self._scalar = [(key, not shape) for key, _, shape in self._layout]
         self._table = np.empty((steps, col))
 
     def add(self, **row) -> None:
         """Append one step's row: a value per key of :data:`SERIES` (a float or a sequence)."""
-        flat: list = []
-        append, extend = flat.append, flat.extend
-        for key, scalar in self._scalar:
-            v = row[key]
-            if scalar:
-                append(v)
-            elif type(v) is np.ndarray:
-                extend(v.tolist())  # floats, not one numpy scalar per element
-            else:
-                extend(v)
-        self._table[self.k] = flat
+        self.add_row(row)
+
+    def add_row(self, row: dict) -> None:
+        """:meth:`add` with the row as a dict (what :meth:`SimulationCore.apply` returns)."""
+        self._table[self.k] = flat_row(row)
         self.k += 1
 
     def arrays(self) -> dict:
@@ -277,12 +290,13 @@ class SimulationCore:
         plant = self.plant
         try:
             s = plant.step(u, t, self.time(k + 1))
+            q, dq, theta_m, dtheta_m = zip(*meas)  # tuples, one value a module
             row = dict(
                 t=t,
-                q=[m.q for m in meas],
-                dq=[m.dq for m in meas],
-                theta_m=[m.theta_m for m in meas],
-                dtheta_m=[m.dtheta_m for m in meas],
+                q=q,
+                dq=dq,
+                theta_m=theta_m,
+                dtheta_m=dtheta_m,
                 q_ref=yr,
                 dq_ref=dyr,
                 ddq_ref=ddyr,
@@ -372,7 +386,7 @@ def simulate(
             t, meas, refs = loop.observe(k)
             u = [c.step(m, r, t) for c, m, r in zip(loop.controllers, meas, refs)]
             try:
-                rec.add(**loop.apply(k, u, meas))
+                rec.add_row(loop.apply(k, u, meas))
             except SimulationAborted as exc:
                 aborted = exc.event
                 break
