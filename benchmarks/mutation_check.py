@@ -610,6 +610,12 @@ MUTANTS = [
        "lam = (b - ja) / jy", "lam = (b + ja) / jy"),
     _m("plant kernel: no constraint", KERNEL, "kernel",
        "if geo[CONSTRAINED] == 0.0:", "if True:"),
+    # the stages the plant calls (one argument: the context of its arrays)
+    _m("plant kernel context: the stage's time dropped", KERNEL, "kernel",
+       "next_stage(w, s, c, idx, par, drv, geo, ctx, t, lf)",
+       "next_stage(w, s, c, idx, par, drv, geo, ctx, 0.0, lf)"),
+    _m("plant kernel context: the last stage's weight doubled", KERNEL, "kernel",
+       "last_stage(w, h6, geo, ctx, t, lf)", "last_stage(w, 2.0 * h6, geo, ctx, t, lf)"),
 ]
 
 # --------------------------------------------------------------------------- the machinery
