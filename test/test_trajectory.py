@@ -64,6 +64,29 @@ def test_the_end_effector_view_is_the_frame_placement_pinocchio_computes(name):
         assert np.array_equal(A[:2], gen.rows @ J)
 
 
+@pytest.mark.parametrize("name", ["a", "b", "c3", "c6"])
+def test_the_interval_checks_residual_and_the_prediction_are_the_newton_ones(name):
+    """
+    position_residual (the interval check's) equals _residual's first, bit for bit.
+
+    And task_values is targets' first, the Newton start the numpy expression of
+    q0 + dt dq0 + dt^2/2 ddq0: written in floats, the same bits.
+    """
+    gen = ReferenceGenerator(load_arm_config(name))
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q = rng.uniform(-2.0, 2.0, gen.model.nq)
+        t = float(rng.uniform(0.0, 5.0))
+        val = gen.task_values(t)
+        assert np.array_equal(val, gen.targets(t)[0])
+        assert np.array_equal(gen.position_residual(q, val), gen._residual(q, val)[0])
+        q0, dq0, ddq0 = (rng.normal(size=gen.n) for _ in range(3))
+        gen._last = (t, q0, dq0, ddq0)
+        t1 = t + float(rng.uniform(0.0, 0.02))
+        dt = t1 - t
+        assert np.array_equal(gen._predict(t1), q0 + dt * dq0 + (0.5 * dt * dt) * ddq0)
+
+
 def test_a_placement_that_is_a_copy_is_not_taken_for_a_view():
     """A binding that returned copies of oMf: the check says so, and the lookup is used."""
     import pinocchio as pin

@@ -128,22 +128,41 @@ class ReferenceGenerator:
         return (np.array([d, s, *self._r_list]), np.array([dd, ds, *zero]),
                 np.array([ddd, dds, *zero]))
 
-    def _residual(self, q: np.ndarray, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Task residual F(q) (m, rad) and task Jacobian A(q)."""
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.arm.ee_frame, WORLD)[:3]
+    def task_values(self, t: float) -> np.ndarray:
+        """Return the task values at t, [d(t), s_d(t), r...] (m, m, rad): targets' first."""
+        return np.array([self.cfg.constraint.wall(t)[0], self.cfg.task.path(t)[0],
+                         *self._r_list])
+
+    def _task_of(self, q: np.ndarray) -> np.ndarray:
+        """Return the task's functions [n . p, u . p, w . q...] at q (its kinematics done)."""
         p = self._p if self._p is not None else self.data.oMf[self.arm.ee_frame].translation
-        A = self._A
-        A[:2] = self.rows @ J
         F = np.empty(self.n)
         F[:2] = self.rows @ p
         if len(self.r):
             F[2:] = self.W @ q
-        return F - val, A
+        return F
+
+    def _residual(self, q: np.ndarray, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Task residual F(q) (m, rad) and task Jacobian A(q)."""
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.arm.ee_frame, WORLD)[:3]
+        A = self._A
+        A[:2] = self.rows @ J
+        return self._task_of(q) - val, A
+
+    def position_residual(self, q: np.ndarray, val: np.ndarray) -> np.ndarray:
+        """
+        Return the task residual F(q) - val (m, rad) alone, without the Jacobian.
+
+        The same numbers as :meth:`_residual`'s first: Pinocchio's frame placement after
+        ``framesForwardKinematics`` is the very one ``computeFrameJacobian`` leaves (tested).
+        """
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self._task_of(q) - val
 
     def solve_position(self, t: float) -> np.ndarray:
         """Link angles (rad) meeting the task at time t (Newton from the last solution)."""
         with _linalg_errstate():
-            return self._solve(t, self.targets(t)[0])[0]
+            return self._solve(t, self.task_values(t))[0]
 
     def _solve(self, t: float, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
@@ -176,7 +195,9 @@ class ReferenceGenerator:
             return self.q.copy()
         t0, q0, dq0, ddq0 = self._last
         dt = t - t0
-        return q0 + dt * dq0 + (0.5 * dt * dt) * ddq0
+        c = 0.5 * dt * dt  # q0 + dt dq0 + c ddq0 in floats: numpy's elementwise numbers
+        return np.array([a + dt * b + c * g
+                         for a, b, g in zip(q0.tolist(), dq0.tolist(), ddq0.tolist())])
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(y_r, dy_r, d2y_r) of all modules at time t (s)."""
@@ -298,8 +319,7 @@ class KnotReference:
         Y, D, A = out[:m], out[m:2 * m], out[2 * m:]
         Y[0], D[0], A[0] = y0, d0, a0  # the knot itself, exactly
         mid = m // 2
-        val = gen.targets((k0 + mid) * h)[0]
-        F = gen._residual(Y[mid], val)[0]
+        F = gen.position_residual(Y[mid], gen.task_values((k0 + mid) * h))
         if not max(map(abs, F.tolist())) < self.check_tol:
             self.exact_intervals += 1
             for j in range(1, m):
