@@ -151,6 +151,39 @@ def test_a_singular_newton_step_is_an_ik_error(monkeypatch):
         gen.solve_position(0.0)
 
 
+def test_non_finite_numbers_in_the_ik_are_ik_errors(monkeypatch):
+    """
+    Under the solve's error state an invalid operation raises; it is an IKError, named.
+
+    An infinite residual (a Newton step that overflowed), and a non-finite task Jacobian at
+    the end of a solve: IKError each time, not numpy's LinAlgError.
+    """
+    from reconfig_insmc.core.trajectory import IKError
+
+    gen = ReferenceGenerator(load_arm_config("a"))
+    residual = gen._residual
+
+    def overflowed(q, val):
+        F, A = residual(q, val)
+        inf = np.full_like(F, np.inf)
+        return F + (inf - inf), A  # an invalid operation inside the residual
+
+    monkeypatch.setattr(gen, "_residual", overflowed)
+    with pytest.raises(IKError):
+        gen(0.0)
+    monkeypatch.undo()
+    gen = ReferenceGenerator(load_arm_config("a"))
+    solve = gen._solve
+
+    def nan_jacobian(t, val):
+        q, A = solve(t, val)
+        return q, np.full_like(A, np.nan)
+
+    monkeypatch.setattr(gen, "_solve", nan_jacobian)
+    with pytest.raises(IKError, match="near-singular"):
+        gen(0.0)
+
+
 def test_the_quintic_hermite_basis_reproduces_every_quintic():
     """
     Any polynomial of degree <= 5 is its own quintic Hermite interpolant (closed form).

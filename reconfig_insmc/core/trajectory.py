@@ -174,13 +174,16 @@ class ReferenceGenerator:
         q = self._predict(t)
         solve = _Linalg.solve
         for _ in range(self.max_iter):
-            F, A = self._residual(q, val)
-            if max(map(abs, F.tolist())) < self.tol:
-                break
-            try:
+            try:  # the error state raises on an invalid operation anywhere in the iteration
+                F, A = self._residual(q, val)
+                if max(map(abs, F.tolist())) < self.tol:
+                    break
                 q = q - solve(A, F)
             except np.linalg.LinAlgError:
-                raise IKError(f"singular task Jacobian at t = {t:.4f} s, q = {q}") from None
+                raise IKError(
+                    f"singular task Jacobian (or a non-finite Newton step) at t = {t:.4f} s, "
+                    f"q = {q}"
+                ) from None
         else:
             raise IKError(
                 f"inverse kinematics did not converge at t = {t:.4f} s "
@@ -206,7 +209,10 @@ class ReferenceGenerator:
             q, A = self._solve(t, val)  # A: the task Jacobian of the last Newton iterate, at q
             # a singular task matrix means the path crosses a singularity of the arm
             scale = math.prod(math.sqrt(sum(a * a for a in row)) for row in A.tolist())
-            det = abs(float(_Linalg.det(A)))
+            try:
+                det = abs(float(_Linalg.det(A)))
+            except np.linalg.LinAlgError:  # a non-finite A, under the error state
+                det = math.nan
             if not det > 1e-8 * scale:
                 raise IKError(
                     f"task Jacobian is near-singular at t = {t:.4f} s "
