@@ -205,15 +205,22 @@ def finish(w, a, nq, h6):
         x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4)
 
 
-@intrinsic
-def _at(typingctx, address):
-    """Return the float64 pointer at an integer address (``Plant._data_addresses``)."""
-    sig = types.CPointer(types.float64)(types.int64)
+def _pointer_at(item):
+    """Return an intrinsic giving the pointer to ``item`` (a numba type) at an integer address."""
 
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+    def at(typingctx, address):
+        sig = types.CPointer(item)(types.int64)
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    return intrinsic(at)
+
+
+_at = _pointer_at(types.float64)  # Pinocchio's data (Plant._data_addresses), the plant's arrays
+_at_int = _pointer_at(types.int64)  # the plant's idx
 
 
 @njit(cache=True, error_model="numpy")
@@ -343,17 +350,6 @@ def last_stage(w, h6, geo, ptr, t, lf):
     finish(w, w[ACC], w.shape[1] // 2, h6)
 
 
-@intrinsic
-def _at_int(typingctx, address):
-    """Return the int64 pointer at an integer address (the plant's ``idx``)."""
-    sig = types.CPointer(types.int64)(types.int64)
-
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-    return sig, codegen
-
-
 # the context array (:func:`context`): the addresses of Pinocchio's seven arrays (as ``ptr``),
 # then those of the plant's own arrays, then nq and n
 CTX_W, CTX_IDX, CTX_PAR, CTX_DRV, CTX_GEO, CTX_LF, CTX_NQ, CTX_N = range(7, 15)
@@ -470,16 +466,9 @@ def warm_up(idx, par, drv, geo, ptr) -> tuple:
     :func:`last_stage_at` for the argument types of these calls, which are the plant's.
     """
     nq = geo.shape[0] - SUPPORT
-    w, a, lf = work_array(nq), np.zeros(nq), factor_array(nq)
     d = drv.copy()
-    calls = (
-        (stage, (w, 0, 0.0, a, nq, idx, par, d)),
-        (next_stage, (w, 1, 0.0, idx, par, d, geo, ptr, 0.0, lf)),
-        (last_stage, (w, 0.0, geo, ptr, 0.0, lf)),
-    )
-    for fn, args in calls:
-        fn(*args)
-    w, d, lf = work_array(nq), drv.copy(), factor_array(nq)  # alive while ctx is used
+    stage(work_array(nq), 0, 0.0, np.zeros(nq), nq, idx, par, d)  # Plant._compiled_forces's
+    w, lf = work_array(nq), factor_array(nq)  # alive while ctx is used
     ctx = context(w, idx, par, d, geo, lf, ptr)
     calls = ((first_stage_at, (ctx,)), (next_stage_at, (ctx, 1, 0.0, 0.0)),
              (last_stage_at, (ctx, 0.0, 0.0)))
