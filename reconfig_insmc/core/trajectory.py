@@ -133,11 +133,14 @@ class ReferenceGenerator:
         return np.array([self.cfg.constraint.wall(t)[0], self.cfg.task.path(t)[0],
                          *self._r_list])
 
+    def _ee_in_data(self) -> np.ndarray:
+        """Return the end effector's position (m) in the data: the view, else the lookup."""
+        return self._p if self._p is not None else self.data.oMf[self.arm.ee_frame].translation
+
     def _task_of(self, q: np.ndarray) -> np.ndarray:
         """Return the task's functions [n . p, u . p, w . q...] at q (its kinematics done)."""
-        p = self._p if self._p is not None else self.data.oMf[self.arm.ee_frame].translation
         F = np.empty(self.n)
-        F[:2] = self.rows @ p
+        F[:2] = self.rows @ self._ee_in_data()
         if len(self.r):
             F[2:] = self.W @ q
         return F
@@ -232,9 +235,7 @@ class ReferenceGenerator:
     def end_effector(self, q: np.ndarray) -> np.ndarray:
         """End-effector position (m, world) at link angles q."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        if self._p is not None:
-            return self._p.copy()
-        return self.data.oMf[self.arm.ee_frame].translation.copy()
+        return self._ee_in_data().copy()
 
 
 def quintic_hermite_basis(steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
