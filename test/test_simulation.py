@@ -91,6 +91,26 @@ def test_the_recorder_gives_the_stacked_rows():
         assert np.array_equal(out[key], expected), key
 
 
+def test_the_recorder_refuses_a_row_of_the_wrong_size_and_a_row_too_many():
+    """A row of another arm, or past the rows the recorder was made for, is a named error."""
+    n = 2
+
+    def row(m):
+        r = {key: ([0.5] * (m if d == ("n",) else 3) if d else 0.25) for key, d in SERIES.items()}
+        return r
+
+    rec = Recorder(n, 2)
+    rec.add_row(row(n))
+    with pytest.raises(ValueError, match="does not fit the series of 2 modules"):
+        rec.add_row(row(3))
+    assert rec.k == 1  # the refused row left nothing behind
+    rec.add_row(row(n))
+    with pytest.raises(ValueError, match="holds 2 rows"):
+        rec.add_row(row(n))
+    out = rec.arrays()
+    assert out["q"].shape == (2, n) and np.all(out["q"] == 0.5) and np.all(out["t"] == 0.25)
+
+
 def test_the_references_computed_ahead_are_the_row_by_row_ones(monkeypatch):
     """``simulate`` computes the reference rows ahead in blocks: the same numbers as one by one."""
     from reconfig_insmc.core import simulation

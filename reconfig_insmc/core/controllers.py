@@ -249,7 +249,8 @@ class _Base:
                 )
             )
         self._sat_on = self.saturated
-        return max(-lim, min(lim, u))
+        u = u if u < lim else lim  # min(lim, u), then max(-lim, u): the builtins cost more here
+        return u if u > -lim else -lim
 
 
 INITIALIZATIONS = ("converging", "paper")

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 import pinocchio as pin
@@ -105,8 +106,8 @@ class PlantSample:
     """What the plant reports at a control instant, for the torque held over the next period."""
 
     constraint_force: float  # lambda (N), along the constraint normal
-    tau_fc: np.ndarray  # true harmonic-drive torques (N m)
-    ee: np.ndarray  # end-effector position (m)
+    tau_fc: list  # true harmonic-drive torques (N m), a float a module
+    ee: list  # end-effector position (m), three floats
     phi: float  # constraint value (m)
     dphi: float  # constraint rate (m/s)
     tau_applied: list  # motor torques applied, after the limits (N m)
@@ -152,6 +153,10 @@ class Plant:
         self.constrained = constrained
         self.li = [int(i) for i in self.arm.link_q]
         self.ri = [int(i) for i in self.arm.rotor_q]
+        #: module i's (q, dq, theta_m, dtheta_m) out of the state as a list, in one call
+        self._module_getters = [
+            itemgetter(li, self.nq + li, ri, self.nq + ri) for li, ri in zip(self.li, self.ri)
+        ]
         self.hd = [m.harmonic_drive for m in cfg.modules]
         self.fr = [m.friction for m in cfg.modules]
         self.gamma = [m.gear_ratio for m in cfg.modules]
@@ -255,8 +260,7 @@ class Plant:
     def module_states(self) -> list[tuple[float, float, float, float]]:
         """Each module's (q, dq, theta_m, dtheta_m) at the current state, as plain floats."""
         x = self.x.tolist()
-        nq = self.nq
-        return [(x[li], x[nq + li], x[ri], x[nq + ri]) for li, ri in zip(self.li, self.ri)]
+        return [get(x) for get in self._module_getters]
 
     # ------------------------------------------------------------------ compiled dynamics
     def _geometry(self) -> np.ndarray:
@@ -408,9 +412,8 @@ class Plant:
         if not self.constrained:
             return 0.0, taus, None, None, None
         kn = self._kernel
-        rep = self._lf[self.nq]
-        return (float(rep[kn.LAM]), taus, rep[kn.PEE:kn.PEE + 3].copy(), float(rep[kn.PHI]),
-                float(rep[kn.DPHI]))
+        rep = self._lf[self.nq].tolist()  # the report row as floats, in one conversion
+        return rep[kn.LAM], taus, rep[kn.PEE:kn.PEE + 3], rep[kn.PHI], rep[kn.DPHI]
 
     def _taus(self) -> list:
         """Return the drive torques tau_fc (N m) of the last evaluation."""
@@ -541,9 +544,8 @@ class Plant:
         if not self.constrained:  # the kinematics are not part of the unconstrained dynamics
             ee, phi, dphi = self.kinematics()
             lam, taus = self._integrate(tau, t0, t1)[:2]
-            return PlantSample(lam, np.array(taus), ee, phi, dphi, tau)
-        lam, taus, p, phi, dphi = self._integrate(tau, t0, t1)
-        return PlantSample(lam, np.array(taus), p, phi, dphi, tau)
+            return PlantSample(lam, taus, ee.tolist(), phi, dphi, tau)
+        return PlantSample(*self._integrate(tau, t0, t1), tau)
 
     def advance(self, tau_cmd, t0: float, t1: float) -> None:
         """Integrate from t0 to t1 (s) with the motor torques held (zero-order hold)."""
@@ -572,7 +574,7 @@ class Plant:
             q, v = x[:nq], x[nq:]
             a1, lam, taus, p, phi, dphi = ev(t, q, v, tau, first is None)
             if first is None:
-                first = (lam, taus, p, phi, dphi)
+                first = (lam, taus, None if p is None else p.tolist(), phi, dphi)
             k1 = cat((v, a1))
             x2 = x + hh * k1
             v2 = x2[nq:]

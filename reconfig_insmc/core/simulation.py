@@ -12,9 +12,11 @@ the two can be compared number for number:
 from __future__ import annotations
 
 from contextlib import contextmanager
+from functools import partial
 import gc
 import json
 import math
+import struct
 import time
 from pathlib import Path
 from typing import Callable
@@ -29,9 +31,14 @@ from reconfig_insmc.core.trajectory import KnotReference, ReferenceGenerator
 TIMESERIES_FORMAT = "reconfig_insmc.timeseries/1"
 
 
+#: ModuleMeasurement from a 4-tuple: tuple.__new__, which the named tuple's own constructor
+#: calls after taking its four arguments (a third of the cost of making one, a module and step)
+_measurement = partial(tuple.__new__, ModuleMeasurement)
+
+
 def measurements(plant: Plant) -> list[ModuleMeasurement]:
     """Each module's encoder readings at the plant's current state."""
-    return [ModuleMeasurement(*s) for s in plant.module_states()]
+    return list(map(_measurement, plant.module_states()))
 
 
 def references(yr, dyr, ddyr) -> list[JointReference]:
@@ -65,11 +72,6 @@ SERIES = {  # the recorded time series and the shape of one row (n: one value pe
 }
 
 
-def _floats(v):
-    """Return a row's value as a list of floats if it is an array (not a numpy scalar each)."""
-    return v.tolist() if type(v) is np.ndarray else v
-
-
 def flat_row(r: dict) -> list:
     """
     Return one step's row as a flat list, in the columns of :data:`SERIES`.
@@ -77,11 +79,10 @@ def flat_row(r: dict) -> list:
     The keys written out in SERIES's order: a loop over the keys took twice as long (about
     7 us a step of A, in a loop that takes 100).
     """
-    f = _floats
     return [
-        r["t"], *f(r["q"]), *f(r["dq"]), *f(r["theta_m"]), *f(r["dtheta_m"]), *f(r["q_ref"]),
-        *f(r["dq_ref"]), *f(r["ddq_ref"]), *f(r["u"]), *f(r["tau_fc"]), r["lambda"],
-        r["phi"], r["dphi"], *f(r["ee"]), *f(r["ee_ref"]),
+        r["t"], *r["q"], *r["dq"], *r["theta_m"], *r["dtheta_m"], *r["q_ref"], *r["dq_ref"],
+        *r["ddq_ref"], *r["u"], *r["tau_fc"], r["lambda"], r["phi"], r["dphi"], *r["ee"],
+        *r["ee_ref"],
     ]
 
 
@@ -89,10 +90,14 @@ class Recorder:
     """
     Time series of a run, a row a step, in one preallocated float64 table.
 
-    :meth:`add` flattens a step's row into the table; :meth:`arrays` cuts the table into the
-    arrays of :data:`SERIES`, of shape (steps, n), (steps, 3) or (steps,). The same numbers as
-    stacking the rows at the end, which took about 0.1 s after a 10 s run: ten thousand small
-    Python lists, scattered over the heap, for each of the 15 series.
+    :meth:`add_row` packs a step's row (:func:`flat_row`) into the table's next row with one
+    ``struct.pack_into``; :meth:`arrays` cuts the table into the arrays of :data:`SERIES`, of
+    shape (steps, n), (steps, 3) or (steps,). The same numbers as stacking the rows at the end,
+    which took about 0.1 s after a 10 s run: ten thousand small Python lists, scattered over
+    the heap, for each of the 15 series. Assigning the row to the table's row instead cost
+    about 5 us a step of A (numpy takes a list through its generic sequence conversion);
+    ``pack_into`` converts the floats in C. The row's values are best Python floats: a numpy
+    scalar is packed too, at several times the cost.
     """
 
     def __init__(self, n: int, steps: int):
@@ -104,15 +109,28 @@ class Recorder:
             self._layout.append((key, col, shape))
             col += math.prod(shape)
         self._table = np.empty((steps, col))
+        self._row = struct.Struct(f"={col}d")  # native doubles, as the table's, no padding
+        self._pack = self._row.pack_into
 
     def add(self, **row) -> None:
         """Append one step's row: a value per key of :data:`SERIES` (a float or a sequence)."""
         self.add_row(row)
 
     def add_row(self, row: dict) -> None:
-        """:meth:`add` with the row as a dict (what :meth:`SimulationCore.apply` returns)."""
-        self._table[self.k] = flat_row(row)
-        self.k += 1
+        """
+        :meth:`add` with the row as a dict (what :meth:`SimulationCore.apply` returns).
+
+        Raises ValueError for a row of the wrong size or beyond the table's ``steps`` rows.
+        """
+        k = self.k
+        if k >= self.steps:
+            raise ValueError(f"the recorder holds {self.steps} rows; a row more was added")
+        try:
+            self._pack(self._table, k * self._row.size, *flat_row(row))
+        except struct.error as exc:
+            raise ValueError(f"step {k}'s row does not fit the series of {self.n} modules: "
+                             f"{exc}") from None
+        self.k = k + 1
 
     def arrays(self) -> dict:
         """Return {key: array} of the rows added so far."""
@@ -134,7 +152,8 @@ class ReferenceTrack:
     The task's references at t_k = k h, k = 0, 1, 2, ..., in order, from one generator.
 
     Row k is (y_r, dy_r, d2y_r, desired end-effector position, the modules' references) at
-    t_k. The IK is solved exactly every ``knot_steps`` steps and interpolated between
+    t_k, the first four as lists of floats. The IK is solved exactly every ``knot_steps``
+    steps and interpolated between
     (:class:`~reconfig_insmc.core.trajectory.KnotReference`); the generator warm-starts each
     solve from the one before, so row k depends on the rows before it having been computed by
     the same generator: a track computes them in that order, once. ``keep=True`` keeps every
@@ -169,8 +188,8 @@ class ReferenceTrack:
         while self.next <= k:
             if not pending:
                 pending += reversed(self._block_rows(self.next))
-            y, d, a, yl, dl, al = pending.pop()  # the row's own work here, not the block's
-            r = (y, d, a, ee(y), tuple(map(JointReference, yl, dl, al)))
+            y, yl, dl, al = pending.pop()  # the row's own work here, not the block's
+            r = (yl, dl, al, ee(y).tolist(), tuple(map(JointReference, yl, dl, al)))
             if self.keep:
                 rows.append(r)
             else:
@@ -184,13 +203,13 @@ class ReferenceTrack:
 
     def _block_rows(self, k0: int) -> list[tuple]:
         """
-        Return the knot interval from step k0 on: (y_r, dy_r, d2y_r) a step, arrays and lists.
+        Return the knot interval from step k0 on: y_r as an array, and (y_r, dy_r, d2y_r) as lists.
 
         A row's end effector and JointReferences are made as the row is handed out, so that
         the interval's first row does not pay for all of them.
         """
         Y, D, A = self.knots.block(k0)
-        return list(zip(Y, D, A, Y.tolist(), D.tolist(), A.tolist()))
+        return list(zip(Y, Y.tolist(), D.tolist(), A.tolist()))
 
     def forget_before(self, k: int) -> None:
         """
@@ -291,23 +310,23 @@ class SimulationCore:
         try:
             s = plant.step(u, t, self.time(k + 1))
             q, dq, theta_m, dtheta_m = zip(*meas)  # tuples, one value a module
-            row = dict(
-                t=t,
-                q=q,
-                dq=dq,
-                theta_m=theta_m,
-                dtheta_m=dtheta_m,
-                q_ref=yr,
-                dq_ref=dyr,
-                ddq_ref=ddyr,
-                u=s.tau_applied,
-                tau_fc=s.tau_fc,
-                phi=s.phi,
-                dphi=s.dphi,
-                ee=s.ee,
-                ee_ref=ee_ref,
-            )
-            row["lambda"] = s.constraint_force
+            row = {
+                "t": t,
+                "q": q,
+                "dq": dq,
+                "theta_m": theta_m,
+                "dtheta_m": dtheta_m,
+                "q_ref": yr,
+                "dq_ref": dyr,
+                "ddq_ref": ddyr,
+                "u": s.tau_applied,
+                "tau_fc": s.tau_fc,
+                "lambda": s.constraint_force,
+                "phi": s.phi,
+                "dphi": s.dphi,
+                "ee": s.ee,
+                "ee_ref": ee_ref,
+            }
         except SimulationAborted as exc:
             if exc.event not in plant.events:
                 plant.events.append(exc.event)
