@@ -318,6 +318,20 @@ MUTANTS = [
         "(-1.0 if x < -1.0 else x)",
         "(1.0 if x < -1.0 else x)",
     ),
+    _m(
+        "limit: the upper clip to -lim",
+        CTRL,
+        C,
+        "u = u if u < lim else lim",
+        "u = u if u < lim else -lim",
+    ),
+    _m(
+        "limit: the lower clip to +lim",
+        CTRL,
+        C,
+        "return u if u > -lim else -lim",
+        "return u if u > -lim else lim",
+    ),
     # SMC (derivation note)
     _m("smc s: flip lambda e", CTRL, C, "s = de + g.lam * e", "s = de - g.lam * e"),
     _m("smc: drop f_hat", CTRL, C, SMC_U, SMC_U.replace("fhat + ", "")),

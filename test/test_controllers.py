@@ -259,6 +259,22 @@ def test_command_is_limited_and_reported(cfg_a):
     assert c.events and c.events[0].kind == "command_saturated"
 
 
+@pytest.mark.parametrize("cls", [INSMCController, SMCController])
+def test_command_limit_is_numpys_clip_on_both_sides(cfg_a, cls):
+    """The limit clips like ``np.clip`` at +-torque_limit, keeps a command within it, both signs."""
+    m = cfg_a.modules[0]
+    c = cls(m.nominal, m.insmc if cls is INSMCController else m.smc, 1e-3)
+    lim = m.nominal.torque_limit
+    for u in (-1e3 * lim, -lim * (1 + 1e-12), -lim, -0.3 * lim, -0.0, 0.0, 0.7 * lim, lim, 5 * lim):
+        got = c._limit(u, 0.0)
+        assert got == np.clip(u, -lim, lim) and c.saturated == (abs(u) > lim), u
+    u = []
+    for x in (1e4, -1e4):  # a reference far beyond what the motor gives, each way
+        c.reset()
+        u.append(c.step(ModuleMeasurement(0.0, 0.0, 0.0, 0.0), JointReference(0.0, x, x), 0.0))
+    assert abs(u[0]) == lim and u[1] == -u[0]  # the law is odd in the reference at rest
+
+
 def test_sat():
     assert [sat(x) for x in (-3.0, -0.5, 0.0, 0.25, 7.0)] == [-1.0, -0.5, 0.0, 0.25, 1.0]
 
