@@ -261,11 +261,12 @@ def test_command_is_limited_and_reported(cfg_a):
 
 @pytest.mark.parametrize("cls", [INSMCController, SMCController])
 def test_command_limit_is_numpys_clip_on_both_sides(cfg_a, cls):
-    """The limit clips like ``np.clip`` at +-torque_limit, keeps a command within it, both signs."""
+    """The limit clips like ``np.clip`` at +-torque_limit and keeps a command within it."""
     m = cfg_a.modules[0]
     c = cls(m.nominal, m.insmc if cls is INSMCController else m.smc, 1e-3)
     lim = m.nominal.torque_limit
-    for u in (-1e3 * lim, -lim * (1 + 1e-12), -lim, -0.3 * lim, -0.0, 0.0, 0.7 * lim, lim, 5 * lim):
+    for u in (-1e3 * lim, -lim * (1 + 1e-12), -lim, -0.3 * lim, -0.0, 0.0, 0.7 * lim, lim,
+              5 * lim):
         got = c._limit(u, 0.0)
         assert got == np.clip(u, -lim, lim) and c.saturated == (abs(u) > lim), u
     u = []
