@@ -352,7 +352,15 @@ def test_starting_and_stopping_a_module_node_reconfigures_the_running_arm(tmp_pa
 
 
 # --------------------------------------------------------------------------- a killed module
-def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_path):
+def _kill_and_restart_joint2(tmp_path, mode: str, after_loss: bool = False):
+    """
+    Run A in ``mode``, SIGKILL joint2's node 1 s into the run, start a new node for it.
+
+    The new node's process has its imports done before the old one is killed, so that the
+    restart costs the node's start-up and discovery alone. Its node starts at once, or
+    (``after_loss``) once the simulator has found the old one lost. Returns (exit code,
+    stderr, the killed pid, the run's folder, the logs).
+    """
     did = free_domain()
     cli = _Cli(
         tmp_path,
@@ -361,6 +369,8 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
             "a",
             "--controller",
             "insmc",
+            "--mode",
+            mode,
             "--duration",
             # wall time for the restarted node's process to import, then for its node to start
             # and be discovered, while the simulator runs on (a 5 s run sometimes ended first)
@@ -378,8 +388,6 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
             lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs
         )
         first = time.monotonic()
-        # the new node's process, its imports done, before the old one is killed: the
-        # restart then costs the node's start-up and discovery alone
         log2 = tmp_path / "joint2.log"
         restarted = _start_module(cli.out / "params" / "joint2.yaml", "joint2", did, log2, True)
         wait_until(lambda: "primed" in read(log2), 120, "the new node's imports", cli.p, cli.logs)
@@ -392,10 +400,11 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         assert len(target) == 1, node_processes(did)
         killed = target[0]
         os.kill(killed, signal.SIGKILL)
-        # the new node starts at once: until the simulator hears it, it runs on with joint2's
-        # torque held; the new node may announce itself before or after the simulator has
-        # noticed the loss (0.5 s): either way it is a restart, and the run pauses for it
-        _go(restarted)
+        # until the simulator hears the new node, it runs on with joint2's torque held; a node
+        # started at once may announce itself before or after the simulator has noticed the
+        # loss (0.5 s): either way it is a restart
+        if not after_loss:
+            _go(restarted)
         wait_until(
             lambda: "module joint2 lost" in cli.sim_log(),
             60,
@@ -403,33 +412,44 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
             cli.p,
             cli.logs,
         )
+        if after_loss:
+            _go(restarted)
         code = cli.p.wait(timeout=300)
     finally:
         if restarted is not None:
             _stop(restarted)
         cli.stop()
         left = leftovers_killed(did)
-    err = read(cli.se)
-    assert code == 1, cli.logs()  # finished, with a fault
+    assert left == []
+    return code, read(cli.se), killed, cli.out, cli.logs()
+
+
+def _assert_lost_then_rejoined(code, err, killed, out, logs, lost_kinds) -> tuple:
+    """
+    Check what a killed and restarted joint2 leaves; return (bag, lost, back, js).
+
+    The run finished with a fault that names the module, its signal and its pid; the
+    recording is closed and complete (a state of joint2 for every one of the 10 000 steps);
+    the events say it was lost (``lost_kinds``) and rejoined; the plant applied its held
+    torque from the loss to the rejoin. ``js``: (stamp ns, joint2's applied torque) per step.
+    """
+    assert code == 1, logs  # finished, with a fault
     assert "Traceback" not in err, err
     assert "joint2" in err and "SIGKILL" in err and f"pid {killed}" in err, err
-    assert left == []
-    bag = cli.out / "run.mcap"
+    bag = out / "run.mcap"
     with open(bag, "rb") as f:
         assert make_reader(f).get_summary() is not None  # closed, not salvaged
-    assert (cli.out / "metrics.json").exists(), err[-4000:]  # the run's own analysis
-    metrics = json.loads((cli.out / "metrics.json").read_text())
+    assert (out / "metrics.json").exists(), err[-4000:]  # the run's own analysis
+    metrics = json.loads((out / "metrics.json").read_text())
     kinds = [(e["kind"], e["module"]) for e in metrics["events"]]
-    assert ("lockstep_timeout", "joint2") in kinds and ("module_lost", "joint2") in kinds, kinds
+    assert all((kind, "joint2") in kinds for kind in lost_kinds), kinds
     if ("module_rejoined", "joint2") not in kinds:
         aborted = [
             e
             for e in metrics["events"]
             if e["kind"] in ("hd_overload", "torque_limit", "non_finite_state")
         ]
-        raise AssertionError(
-            f"joint2 did not rejoin; events {kinds}; plant {aborted}\n{cli.logs()}"
-        )
+        raise AssertionError(f"joint2 did not rejoin; events {kinds}; plant {aborted}\n{logs}")
     lost = next(e["t"] for e in metrics["events"] if e["kind"] == "module_lost")
     back = next(e["t"] for e in metrics["events"] if e["kind"] == "module_rejoined")
     assert lost < back
@@ -439,7 +459,7 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
         for _, _, _, m in read_messages(bag, topics=["/joint2/state"])
     ]
     assert states == [k * 1_000_000 for k in range(10000)]
-    # while lost, the plant applied the held command; after the rejoin, the new node's commands
+    # while lost, the plant applied the held command
     js = [
         (interfaces.stamp_to_ns(m.header.stamp), m.effort[3])
         for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])
@@ -450,6 +470,26 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
     assert held and held == [applied[(k_lost - 1) * 1_000_000]] * len(
         held
     ), "the hold policy keeps the last torque while the module is lost"
+    diags = [
+        s for _, _, _, m in read_messages(bag, topics=[interfaces.DIAGNOSTICS]) for s in m.status
+    ]
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    assert any(
+        s.name == "plant_simulator/module_lost"
+        and s.hardware_id == "joint2"
+        and s.level == DiagnosticStatus.ERROR
+        for s in diags
+    ), [s.name for s in diags]
+    return bag, lost, back, js
+
+
+def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_path):
+    code, err, killed, out, logs = _kill_and_restart_joint2(tmp_path, "lockstep")
+    bag, lost, back, js = _assert_lost_then_rejoined(
+        code, err, killed, out, logs, ("lockstep_timeout", "module_lost")
+    )
+    k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
     cmds = {
         interfaces.stamp_to_ns(m.header.stamp): m.effort[0]
         for _, _, _, m in read_messages(bag, topics=["/joint2/command"])
@@ -471,17 +511,70 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
     if before and before[-1] is None:
         before[-1] = float(ref["u"][k_lost - 1, 1])
     assert before == list(ref["u"][:k_lost, 1])
-    diags = [
-        s for _, _, _, m in read_messages(bag, topics=[interfaces.DIAGNOSTICS]) for s in m.status
-    ]
-    from diagnostic_msgs.msg import DiagnosticStatus
 
-    assert any(
-        s.name == "plant_simulator/module_lost"
-        and s.hardware_id == "joint2"
-        and s.level == DiagnosticStatus.ERROR
-        for s in diags
-    ), [s.name for s in diags]
+
+def test_a_killed_module_of_a_realtime_run_is_lost_then_rejoins_with_recent_commands(tmp_path):
+    """
+    Realtime: the clock does not wait for the killed module; its torque is held meanwhile.
+
+    The loss is found by the wall time without a command (``step_timeout_s``). The new node
+    first works through the states it got while it started: it rejoins only once it answers
+    one of the last 10 steps, so that the plant never applies a command computed for a state
+    long past. What the arm does after seconds of a held torque is the controller's affair:
+    INSMC, started afresh at an error of tenths of a radian, may not recover, and the plant
+    may stop with an ``hd_overload`` (docs/model.md, "Recovery from a large error"). The run
+    then ends there, and everything up to that step is recorded.
+    """
+    from reconfig_insmc.analysis.recordings import run_status
+
+    # its new node starts once the loss is found: one whose commands came within the 0.5 s
+    # would make the loss a late command instead, which is not this test's case
+    code, err, killed, out, logs = _kill_and_restart_joint2(tmp_path, "realtime", after_loss=True)
+    assert code == 1, logs  # a fault, or the plant's abort after it
+    assert "Traceback" not in err, err
+    assert "joint2" in err and "SIGKILL" in err and f"pid {killed}" in err, err
+    bag = out / "run.mcap"
+    with open(bag, "rb") as f:
+        assert make_reader(f).get_summary() is not None  # closed
+    status = run_status(bag)  # the run's last word: its steps and events
+    steps, events = int(status["steps"]), json.loads(status["events"])
+    kinds = [(e["kind"], e["module"]) for e in events]
+    assert ("module_lost", "joint2") in kinds and ("module_rejoined", "joint2") in kinds, kinds
+    assert ("lockstep_timeout", "joint2") not in kinds, kinds
+    lost = next(e["t"] for e in events if e["kind"] == "module_lost")
+    back = next(e["t"] for e in events if e["kind"] == "module_rejoined")
+    assert lost < back
+    plant = ("hd_overload", "torque_limit", "non_finite_state")
+    aborts = [e for e in events if e["kind"] in plant]
+    assert all(e["t"] > back for e in aborts), (aborts, back)
+    assert steps == (10000 if not aborts else int(round(aborts[0]["t"] * 1000))), steps
+    states = [
+        interfaces.stamp_to_ns(m.header.stamp)
+        for _, _, _, m in read_messages(bag, topics=["/joint2/state"])
+    ]
+    assert states == [k * 1_000_000 for k in range(steps)]
+    js = [
+        (interfaces.stamp_to_ns(m.header.stamp) // 1_000_000, m.effort[3])
+        for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])
+    ]
+    applied = dict(js)
+    k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
+    held = [applied[k] for k in range(k_lost, k_back)]
+    assert held and held == [applied[k_lost - 1]] * len(held), "the held torque while lost"
+    # from the rejoin on, each step applies a command the new node sent by then, for a step
+    # at most 10 before the rejoin or later: none computed for the states it worked through
+    stamps_of: dict = {}
+    for _, _, _, m in read_messages(bag, topics=["/joint2/command"]):
+        k = interfaces.stamp_to_ns(m.header.stamp) // 1_000_000
+        if k >= k_back - 10:
+            stamps_of.setdefault(m.effort[0], []).append(k)
+    after = [(k, u) for k, u in js if k >= k_back]
+    assert after
+    for k, u in after:
+        assert any(c <= k for c in stamps_of.get(u, ())), (
+            f"step {k} applied {u} N m, which the new node sent for no step from "
+            f"{k_back - 10} to {k}"
+        )
 
 
 def _fresh_controller_commands(bag, module: str, killed_pid: int, k0: int, steps: int):

@@ -667,14 +667,16 @@ class _RejoinSim:
 
 @pytest.mark.parametrize("mode,behind,rejoins", [
     ("lockstep", 0, True), ("lockstep", 1, True), ("lockstep", 2, False),
-    ("lockstep", 400, False), ("realtime", 400, True),
+    ("lockstep", 400, False), ("realtime", 0, True), ("realtime", 10, True),
+    ("realtime", 11, False), ("realtime", 400, False),
 ])
-def test_a_restarted_node_rejoins_a_lockstep_run_once_it_has_caught_up(mode, behind, rejoins):
+def test_a_restarted_node_rejoins_once_it_has_caught_up(mode, behind, rejoins):
     """
-    Lockstep: a new node working through old states stays lost until it answers step k or k-1.
+    A new node working through old states stays lost until its commands are recent.
 
-    Else the next step would wait for it, and time out again. Realtime holds the latest
-    command anyway: any step since the loss will do.
+    Lockstep: until it answers step k or k-1, else the next step would wait for it and time
+    out again. Realtime: until it answers one of the last 10 steps, else the plant would apply
+    commands computed for states long past.
     """
     from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
 

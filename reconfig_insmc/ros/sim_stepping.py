@@ -25,9 +25,8 @@ from reconfig_insmc.core.simulation import collector_paused
 class Stepper:
     """What both modes share: losing a module that does not answer, and its rejoining."""
 
-    #: how far behind step k a restarted node's command may be for it to rejoin (steps; None:
-    #: any step since the loss)
-    REJOIN_BEHIND: int | None = None
+    #: how far behind step k a restarted node's command may be for it to rejoin (steps)
+    REJOIN_BEHIND = 1
 
     def __init__(self, sim):
         self.sim = sim
@@ -54,10 +53,11 @@ class Stepper:
         """
         Take back a lost module that answered; return whether its command is step k's.
 
-        It answered this step, or its restarted node answered a step since it was lost: in
-        lockstep one at most :attr:`REJOIN_BEHIND` steps before step k, so that a new node
-        still working through the states it got while it started (the run went on without
-        it) rejoins once it has caught up, not while the next step's wait would time out.
+        It answered this step, or its restarted node answered a step since it was lost, one at
+        most :attr:`REJOIN_BEHIND` steps before step k: a new node still working through the
+        states it got while it started (the run went on without it) rejoins once it has caught
+        up, not while the next step's wait would time out (lockstep) or while its commands
+        answer states long past (realtime).
         A restarted node rejoins only once its command writer has matched us and the
         recorders and the recorder says its reader matched that writer
         (:meth:`recorder_matched`): else its first commands would be applied, not recorded.
@@ -73,8 +73,7 @@ class Stepper:
         restarted = sim.modules.restarted(name)
         if restarted and not (self.command_matched(name) and self.recorder_matched(name)):
             return False  # its command writer and the recorder's reader have not matched yet
-        behind = self.REJOIN_BEHIND
-        recent = behind is None or s >= k_ns - behind * sim.core.period_ns
+        recent = s >= k_ns - self.REJOIN_BEHIND * sim.core.period_ns
         if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
             del sim.modules.lost[name]
             sim.take_module(name)
@@ -322,6 +321,10 @@ class Realtime(Stepper):
     """
 
     POLICIES = ("reanchor", "skip", "catch_up")
+    #: a restarted node still works through the states it got while it started: its commands
+    #: answer states up to seconds old, and the plant would apply them now (once seen: 2 s old,
+    #: and the arm went unstable); it rejoins once it answers a step at most this many before
+    REJOIN_BEHIND = 10
 
     def __init__(self, sim):
         super().__init__(sim)
