@@ -17,6 +17,7 @@ tested without ROS at the end.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -547,16 +548,19 @@ def test_a_killed_module_of_a_realtime_run_is_lost_then_rejoins_with_recent_comm
     plant = ("hd_overload", "torque_limit", "non_finite_state")
     aborts = [e for e in events if e["kind"] in plant]
     assert all(e["t"] > back for e in aborts), (aborts, back)
-    assert steps == (10000 if not aborts else int(round(aborts[0]["t"] * 1000))), steps
+    # the step the plant stopped in is not counted (the abort's time is that of an RK4 stage)
+    assert steps == (10000 if not aborts else math.floor(aborts[0]["t"] * 1000 + 1e-6)), steps
     states = [
         interfaces.stamp_to_ns(m.header.stamp)
         for _, _, _, m in read_messages(bag, topics=["/joint2/state"])
     ]
-    assert states == [k * 1_000_000 for k in range(steps)]
+    # the states of the step the plant stopped in went out before it stopped
+    assert states == [k * 1_000_000 for k in range(steps + 1 if aborts else steps)]
     js = [
         (interfaces.stamp_to_ns(m.header.stamp) // 1_000_000, m.effort[3])
         for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])
     ]
+    assert [k for k, _ in js] == list(range(steps))
     applied = dict(js)
     k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
     held = [applied[k] for k in range(k_lost, k_back)]
