@@ -425,90 +425,97 @@ def _kill_and_restart_joint2(tmp_path, mode: str, after_loss: bool = False):
     return code, read(cli.se), killed, cli.out, cli.logs()
 
 
-def _assert_lost_then_rejoined(code, err, killed, out, logs, lost_kinds) -> tuple:
+def _assert_lost_held_and_rejoined(code, err, killed, out, logs, may_abort: bool) -> tuple:
     """
-    Check what a killed and restarted joint2 leaves; return (bag, lost, back, js).
+    Check what a killed and restarted joint2 leaves; return (bag, events, k_lost, k_back, js).
 
-    The run finished with a fault that names the module, its signal and its pid; the
-    recording is closed and complete (a state of joint2 for every one of the 10 000 steps);
-    the events say it was lost (``lost_kinds``) and rejoined; the plant applied its held
-    torque from the loss to the rejoin. ``js``: (stamp ns, joint2's applied torque) per step.
+    The run ended with a fault that names the module, its signal and its pid, and no
+    traceback; the recording is closed; the run's last ``/run_status`` says joint2 was lost
+    and rejoined (and, ``may_abort``, that the plant may have stopped after the rejoin, else
+    that it ran all 10 000 steps); a state of joint2 went out for every step run (the step the
+    plant stopped in included), and a ``/joint_states`` for every step applied; the plant
+    applied the held torque from the loss to the rejoin; ``/diagnostics`` carried the loss.
+    ``js``: (step, joint2's applied torque) per step applied.
     """
-    assert code == 1, logs  # finished, with a fault
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from reconfig_insmc.analysis.recordings import run_status
+
+    assert code == 1, logs  # a fault (or, may_abort, the plant's abort after it)
     assert "Traceback" not in err, err
     assert "joint2" in err and "SIGKILL" in err and f"pid {killed}" in err, err
     bag = out / "run.mcap"
     with open(bag, "rb") as f:
         assert make_reader(f).get_summary() is not None  # closed, not salvaged
-    assert (out / "metrics.json").exists(), err[-4000:]  # the run's own analysis
-    metrics = json.loads((out / "metrics.json").read_text())
-    kinds = [(e["kind"], e["module"]) for e in metrics["events"]]
-    assert all((kind, "joint2") in kinds for kind in lost_kinds), kinds
+    status = run_status(bag)  # the run's last word: its steps and events
+    steps, events = int(status["steps"]), json.loads(status["events"])
+    kinds = [(e["kind"], e["module"]) for e in events]
+    plant = ("hd_overload", "torque_limit", "non_finite_state")
+    aborts = [e for e in events if e["kind"] in plant]
+    assert ("module_lost", "joint2") in kinds, kinds
     if ("module_rejoined", "joint2") not in kinds:
-        aborted = [
-            e
-            for e in metrics["events"]
-            if e["kind"] in ("hd_overload", "torque_limit", "non_finite_state")
-        ]
-        raise AssertionError(f"joint2 did not rejoin; events {kinds}; plant {aborted}\n{logs}")
-    lost = next(e["t"] for e in metrics["events"] if e["kind"] == "module_lost")
-    back = next(e["t"] for e in metrics["events"] if e["kind"] == "module_rejoined")
+        raise AssertionError(f"joint2 did not rejoin; events {kinds}; plant {aborts}\n{logs}")
+    lost = next(e["t"] for e in events if e["kind"] == "module_lost")
+    back = next(e["t"] for e in events if e["kind"] == "module_rejoined")
     assert lost < back
-    # the whole run is recorded: one state per step for every module, all 10000 steps
+    assert (may_abort or not aborts) and all(e["t"] > back for e in aborts), (aborts, back)
+    # the step the plant stopped in is not counted (the abort's time is that of an RK4 stage)
+    assert steps == (10000 if not aborts else math.floor(aborts[0]["t"] * 1000 + 1e-6)), steps
     states = [
         interfaces.stamp_to_ns(m.header.stamp)
         for _, _, _, m in read_messages(bag, topics=["/joint2/state"])
     ]
-    assert states == [k * 1_000_000 for k in range(10000)]
-    # while lost, the plant applied the held command
+    # the states of the step the plant stopped in went out before it stopped
+    assert states == [k * 1_000_000 for k in range(steps + 1 if aborts else steps)]
     js = [
-        (interfaces.stamp_to_ns(m.header.stamp), m.effort[3])
+        (interfaces.stamp_to_ns(m.header.stamp) // 1_000_000, m.effort[3])
         for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])
     ]
-    k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
+    assert [k for k, _ in js] == list(range(steps))
     applied = dict(js)
-    held = [applied[k * 1_000_000] for k in range(k_lost, k_back)]
-    assert held and held == [applied[(k_lost - 1) * 1_000_000]] * len(
+    k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
+    held = [applied[k] for k in range(k_lost, k_back)]
+    assert held and held == [applied[k_lost - 1]] * len(
         held
     ), "the hold policy keeps the last torque while the module is lost"
     diags = [
         s for _, _, _, m in read_messages(bag, topics=[interfaces.DIAGNOSTICS]) for s in m.status
     ]
-    from diagnostic_msgs.msg import DiagnosticStatus
-
     assert any(
         s.name == "plant_simulator/module_lost"
         and s.hardware_id == "joint2"
         and s.level == DiagnosticStatus.ERROR
         for s in diags
     ), [s.name for s in diags]
-    return bag, lost, back, js
+    return bag, events, k_lost, k_back, js
 
 
 def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_path):
     code, err, killed, out, logs = _kill_and_restart_joint2(tmp_path, "lockstep")
-    bag, lost, back, js = _assert_lost_then_rejoined(
-        code, err, killed, out, logs, ("lockstep_timeout", "module_lost")
+    bag, events, k_lost, k_back, js = _assert_lost_held_and_rejoined(
+        code, err, killed, out, logs, may_abort=False
     )
-    k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
+    assert ("lockstep_timeout", "joint2") in [(e["kind"], e["module"]) for e in events]
+    assert (out / "metrics.json").exists(), err[-4000:]  # the run's own analysis
     cmds = {
-        interfaces.stamp_to_ns(m.header.stamp): m.effort[0]
+        interfaces.stamp_to_ns(m.header.stamp) // 1_000_000: m.effort[0]
         for _, _, _, m in read_messages(bag, topics=["/joint2/command"])
     }
-    after = [(s, u) for s, u in js if s >= k_back * 1_000_000]
+    after = [(k, u) for k, u in js if k >= k_back]
     assert after and all(
-        cmds.get(s) == u for s, u in after
+        cmds.get(k) == u for k, u in after
     ), "from the rejoin on the plant applies joint2's commands"
     # the new node's controller starts at the rejoin, the first step it is applied at: a fresh
     # controller fed the recorded states and reference from there answers as it did, bit for
     # bit (one that had run open loop on the states before would have wound up)
     assert _fresh_controller_commands(bag, "joint2", killed, k_back, 300) == [
-        cmds.get(k * 1_000_000) for k in range(k_back, k_back + 300)
+        cmds.get(k) for k in range(k_back, k_back + 300)
     ]
     # before the kill, joint2's commands are those of the in-process run
+    lost = next(e["t"] for e in events if e["kind"] == "module_lost")
     ref, _, _ = simulate(load_arm_config("a"), "insmc", lost)
     # (the last command before the kill may have reached the simulator and not the recorder)
-    before = [cmds.get(k * 1_000_000) for k in range(k_lost)]
+    before = [cmds.get(k) for k in range(k_lost)]
     if before and before[-1] is None:
         before[-1] = float(ref["u"][k_lost - 1, 1])
     assert before == list(ref["u"][:k_lost, 1])
@@ -526,45 +533,13 @@ def test_a_killed_module_of_a_realtime_run_is_lost_then_rejoins_with_recent_comm
     may stop with an ``hd_overload`` (docs/model.md, "Recovery from a large error"). The run
     then ends there, and everything up to that step is recorded.
     """
-    from reconfig_insmc.analysis.recordings import run_status
-
     # its new node starts once the loss is found: one whose commands came within the 0.5 s
     # would make the loss a late command instead, which is not this test's case
     code, err, killed, out, logs = _kill_and_restart_joint2(tmp_path, "realtime", after_loss=True)
-    assert code == 1, logs  # a fault, or the plant's abort after it
-    assert "Traceback" not in err, err
-    assert "joint2" in err and "SIGKILL" in err and f"pid {killed}" in err, err
-    bag = out / "run.mcap"
-    with open(bag, "rb") as f:
-        assert make_reader(f).get_summary() is not None  # closed
-    status = run_status(bag)  # the run's last word: its steps and events
-    steps, events = int(status["steps"]), json.loads(status["events"])
-    kinds = [(e["kind"], e["module"]) for e in events]
-    assert ("module_lost", "joint2") in kinds and ("module_rejoined", "joint2") in kinds, kinds
-    assert ("lockstep_timeout", "joint2") not in kinds, kinds
-    lost = next(e["t"] for e in events if e["kind"] == "module_lost")
-    back = next(e["t"] for e in events if e["kind"] == "module_rejoined")
-    assert lost < back
-    plant = ("hd_overload", "torque_limit", "non_finite_state")
-    aborts = [e for e in events if e["kind"] in plant]
-    assert all(e["t"] > back for e in aborts), (aborts, back)
-    # the step the plant stopped in is not counted (the abort's time is that of an RK4 stage)
-    assert steps == (10000 if not aborts else math.floor(aborts[0]["t"] * 1000 + 1e-6)), steps
-    states = [
-        interfaces.stamp_to_ns(m.header.stamp)
-        for _, _, _, m in read_messages(bag, topics=["/joint2/state"])
-    ]
-    # the states of the step the plant stopped in went out before it stopped
-    assert states == [k * 1_000_000 for k in range(steps + 1 if aborts else steps)]
-    js = [
-        (interfaces.stamp_to_ns(m.header.stamp) // 1_000_000, m.effort[3])
-        for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])
-    ]
-    assert [k for k, _ in js] == list(range(steps))
-    applied = dict(js)
-    k_lost, k_back = int(round(lost * 1000)), int(round(back * 1000))
-    held = [applied[k] for k in range(k_lost, k_back)]
-    assert held and held == [applied[k_lost - 1]] * len(held), "the held torque while lost"
+    bag, events, _, k_back, js = _assert_lost_held_and_rejoined(
+        code, err, killed, out, logs, may_abort=True
+    )
+    assert ("lockstep_timeout", "joint2") not in [(e["kind"], e["module"]) for e in events]
     # from the rejoin on, each step applies a command the new node sent by then, for a step
     # at most 10 before the rejoin or later: none computed for the states it worked through
     stamps_of: dict = {}

@@ -25,8 +25,9 @@ from reconfig_insmc.core.simulation import collector_paused
 class Stepper:
     """What both modes share: losing a module that does not answer, and its rejoining."""
 
-    #: how far behind step k a restarted node's command may be for it to rejoin (steps)
-    REJOIN_BEHIND = 1
+    #: how far behind step k a restarted node's command may be for it to rejoin (steps; each
+    #: mode sets its own)
+    REJOIN_BEHIND: int
 
     def __init__(self, sim):
         self.sim = sim
