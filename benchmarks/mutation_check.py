@@ -55,9 +55,9 @@ KERNEL = "reconfig_insmc/core/plant_kernel.py"
 # test files per group, fastest and most specific first (pytest -x stops at the first failure)
 TESTS = {
     "controller": ["test/test_control_laws.py", "test/test_controllers.py"],
-    "plant": ["test/test_plant_terms.py", "test/test_dynamics.py"],
+    "plant": ["test/test_plant_terms.py", "test/test_dynamics.py", "test/test_harmonic_drive.py"],
     "reference": ["test/test_trajectory.py", "test/test_dynamics.py"],
-    # the compiled constrained dynamics, against the plain path's Pinocchio calls
+    # the compiled constrained dynamics, against the oracle's Pinocchio calls
     "kernel": ["test/test_plant_kernel.py"],
     "shared": [
         "test/test_control_laws.py",
@@ -100,10 +100,9 @@ SIGMOID = "sech2 * (g.sigma1 * th + ref.velocity)"  # in u1 (first) and in z2' (
 SMC_U = "fhat + tau_hat / gamma + binv * (ref.acceleration"
 SMC_EQ = "binv * (ref.acceleration - g.lam * de)"
 Y_RET = "return (dtheta, s, e * s, -f_s * dtheta * dtheta * e * s)"
-F_HAT = "(f_c + f_s * math.exp(-f_tau * dtheta * dtheta)) * sgn(dtheta)"
-F_PLANT = "b * dtheta + (fc + fs * exp(-ft * dtheta * dtheta)) * s"  # 3 forms
-WG_FAST = "(self.wg * (1.0 - e) if tau >= 0.0 else self.wg * (e - 1.0))"
-WG_SAFE = "(off if tau >= 0.0 else -off)"
+F_LAW = "f = b_f * dtheta + (f_c"  # eq. (3), friction.friction_law
+F_STRIBECK = "(f_c + f_s * math.exp(-f_tau * dtheta * dtheta)) * s"
+SLOPE = "slope = 1.0 / (k * g) + e * wg_slope"  # drive_root: the first step, the iteration
 
 # --------------------------------------------------------------------------- the mutants
 MUTANTS = [
@@ -352,234 +351,119 @@ MUTANTS = [
         "meas.q, self.last_u,",
         "meas.q, 0.0,",
     ),
-    _m(
-        "ctrl eq. 2: flip the wave-generator term",
-        CTRL,
-        C,
-        "(dtheta - wave_generator_offset(tau_w, p))",
-        "(dtheta + wave_generator_offset(tau_w, p))",
-    ),
-    _m(
-        "ctrl eq. 2: drop the wave-generator term",
-        CTRL,
-        C,
-        "(dtheta - wave_generator_offset(tau_w, p))",
-        "(dtheta)",
-    ),
+    # eq. (2), written once (harmonic_drive.py): the controller's estimate and the true drive
     _m(
         "eq. 2: flip sgn(tau_w) in the offset",
         HD,
         S,
-        "return mag if tau_w > 0.0 else -mag",
-        "return -mag if tau_w > 0.0 else mag",
+        "return (off if tau_w >= 0.0 else -off), e",
+        "return (-off if tau_w >= 0.0 else off), e",
     ),
     _m(
         "eq. 2: flip c_w in exp(-c_w abs(tau_w))",
         HD,
         S,
-        "math.exp(-p.c_w * abs(tau_w))",
-        "math.exp(p.c_w * abs(tau_w))",
+        "e = math.exp(-c_w * abs(tau_w))",
+        "e = math.exp(c_w * abs(tau_w))",
     ),
-    # eq. (3) in the controller: f_hat (eq. 24) and Y (eq. 25)
-    _m("ctrl eq. 3: flip b_f dtheta", FRIC, S, "return b_f * dtheta +", "return -b_f * dtheta +"),
-    _m("ctrl eq. 3: drop b_f dtheta", FRIC, S, "return b_f * dtheta +", "return"),
     _m(
-        "ctrl eq. 3: flip Coulomb + Stribeck",
-        FRIC,
+        "eq. 2: flip the offset in the forward law (the controllers' estimate)",
+        HD,
         S,
-        "return b_f * dtheta + (f_c",
-        "return b_f * dtheta - (f_c",
+        "arg = cfk * (dtheta - offset_law(",
+        "arg = cfk * (dtheta + offset_law(",
     ),
-    _m("ctrl eq. 3: drop Stribeck", FRIC, S, F_HAT, "(f_c) * sgn(dtheta)"),
     _m(
-        "ctrl eq. 3: flip the Stribeck exponent",
-        FRIC,
+        "eq. 2: drop the offset in the inverse (the true drive)",
+        HD,
         S,
-        F_HAT,
-        F_HAT.replace("(-f_tau", "(f_tau"),
+        "return math.atan(cf * tau_fc) / cfk + off, e",
+        "return math.atan(cf * tau_fc) / cfk, e",
     ),
+    _m(
+        "eq. 2: flip the stiffening in the inverse",
+        HD,
+        S,
+        "return math.atan(cf * tau_fc) / cfk + off, e",
+        "return math.atan(-cf * tau_fc) / cfk + off, e",
+    ),
+    # eq. (2)'s Newton root (harmonic_drive.drive_root): the plant's true drive
+    _m(
+        "eq. 2 Newton: accept the first step unchecked",
+        HD,
+        "plant",
+        "if abs(new - tau) > 1e-9 * (1.0 + abs(tau)):",
+        "if False:",
+    ),
+    Mutant(
+        "eq. 2 Newton: flip the slope's wave-generator term",
+        HD,
+        "plant",
+        (
+            Edit(SLOPE, SLOPE.replace("+ e", "- e"), 2, 0),
+            Edit(SLOPE, SLOPE.replace("+ e", "- e"), 1, 0),  # the other, after the first
+        ),
+    ),
+    _m(
+        "eq. 2 Newton: the bracket's sides swapped",
+        HD,
+        "plant",
+        "if r > 0.0:",
+        "if r < 0.0:",
+    ),
+    _m(
+        "eq. 2 Newton: the residual of the iteration without the torsion",
+        HD,
+        "plant",
+        "r -= dtheta",
+        "r -= 0.0",
+        2,
+        1,
+    ),
+    # eq. (3), written once (friction.friction_law): the plant's friction and the
+    # controllers' nominal friction f_hat (eq. 24); and the regressor Y (eq. 25)
+    _m("eq. 3: flip b_f dtheta", FRIC, S, F_LAW, "f = -b_f * dtheta + (f_c"),
+    _m("eq. 3: flip Coulomb + Stribeck", FRIC, S, F_LAW, "f = b_f * dtheta - (f_c"),
+    _m("eq. 3: drop Stribeck", FRIC, S, F_STRIBECK, "(f_c) * s"),
+    _m("eq. 3: flip the Stribeck exponent", FRIC, S, F_STRIBECK,
+       F_STRIBECK.replace("(-f_tau", "(f_tau")),
+    _m("eq. 3: flip f_theta", FRIC, S, "f += f_theta * math.sin(", "f -= f_theta * math.sin("),
+    _m("eq. 3: drop f_theta", FRIC, S, "f += f_theta * math.sin(cycles * theta) * s", "pass"),
+    _m("eq. 3: flip the smooth sign", FRIC, S, "s = math.tanh(dtheta / sign_velocity)",
+       "s = -math.tanh(dtheta / sign_velocity)"),
+    _m("eq. 3: flip the true sign", FRIC, S,
+       "s = 1.0 if dtheta > 0.0 else (-1.0 if dtheta < 0.0 else 0.0)",
+       "s = -1.0 if dtheta > 0.0 else (1.0 if dtheta < 0.0 else 0.0)"),
     _m("ctrl eq. 25: flip Y1", FRIC, S, Y_RET, Y_RET.replace("(dtheta, s,", "(-dtheta, s,")),
     _m("ctrl eq. 25: flip Y2", FRIC, S, Y_RET, Y_RET.replace("(dtheta, s,", "(dtheta, -s,")),
     _m("ctrl eq. 25: flip Y3", FRIC, S, Y_RET, Y_RET.replace("e * s, -f_s", "-e * s, -f_s")),
     _m("ctrl eq. 25: flip Y4", FRIC, S, Y_RET, Y_RET.replace("-f_s", "f_s")),
-    # the plant: generalized forces (docs/model.md)
-    _m(
-        "plant: flip the drive torque on the link",
-        PLANT,
-        "plant",
-        "gen[li] = tau",
-        "gen[li] = -tau",
-    ),
-    _m(
-        "plant: flip the motor torque",
-        PLANT,
-        "plant",
-        "gen[ri] = tau_motor[i] -",
-        "gen[ri] = -tau_motor[i] -",
-    ),
-    _m("plant: flip friction", PLANT, "plant", "- fric(", "+ fric("),
-    _m("plant: drop friction", PLANT, "plant", "- fric(...)", ""),
-    _m(
-        "plant: flip the drive's reaction on the rotor",
-        PLANT,
-        "plant",
-        "- tau * (...)",
-        "+ tau * (...)",
-    ),
-    _m(
-        "plant: flip the ripple's reaction e_k'",
-        PLANT,
-        "plant",
-        "gam - dek)",
-        "gam + dek)",
-    ),
-    _m(
-        "plant: drop the ripple's reaction e_k'",
-        PLANT,
-        "plant",
-        "gam - dek)",
-        "gam)",
-    ),
-    _m(
-        "plant: flip e_k in the torsion",
-        PLANT,
-        "plant",
-        "- ql[li] - ek",
-        "- ql[li] + ek",
-    ),
-    _m(
-        "plant: drop e_k in the torsion",
-        PLANT,
-        "plant",
-        "- ql[li] - ek",
-        "- ql[li]",
-    ),
-    _m(
-        "plant: flip the torsion",
-        PLANT,
-        "plant",
-        "drive.torque(...)",
-        "drive.torque(-(...))",
-    ),
-    _m("plant: flip the ripple e_k", PLANT, "plant", "ek = ka * sin(", "ek = -ka * sin("),
-    _m(
-        "plant: flip the ripple slope e_k'",
-        PLANT,
-        "plant",
-        "dek = 2.0 * ka * cos(",
-        "dek = -2.0 * ka * cos(",
-    ),
-    _m(
-        "plant: flip e_k in energy() and the initial state",
-        HD,
-        "plant",
-        "return p.kinematic_error * math.sin(",
-        "return -p.kinematic_error * math.sin(",
-    ),
-    # eq. (2) in the plant: the true drive torque (D3), residual of the Newton iteration
-    Mutant(
-        "plant eq. 2: flip the wave-generator term",
-        HD,
-        "plant",
-        (
-            Edit(WG_FAST, "(self.wg * (e - 1.0) if tau >= 0.0 else self.wg * (1.0 - e))"),
-            Edit(WG_SAFE, "(-off if tau >= 0.0 else off)"),
-        ),
-    ),
-    Mutant(
-        "plant eq. 2: drop the wave-generator term",
-        HD,
-        "plant",
-        (Edit(WG_FAST, "0.0"), Edit(WG_SAFE, "0.0")),
-    ),
-    _m(
-        "plant eq. 2: flip it in the safeguarded iteration only",
-        HD,
-        "plant",
-        WG_SAFE,
-        "(-off if tau >= 0.0 else off)",
-    ),
-    _m(
-        "plant eq. 2: flip it in the first Newton step only",
-        HD,
-        "plant",
-        WG_FAST,
-        "(self.wg * (e - 1.0) if tau >= 0.0 else self.wg * (1.0 - e))",
-        equivalent="the wrong residual's Newton step is never below the tolerance unless "
-        "|tau| < ~1e-9 N m, so the intact safeguarded iteration returns the root: slower, "
-        "same torque",
-    ),
-    # eq. (3) in the plant: the three forms of friction_function (D6, D7)
-    *[
-        m
-        for k, form in enumerate(("smooth sign, f_theta", "smooth sign", "true sign"))
-        for m in (
-            _m(
-                f"plant eq. 3 ({form}): flip b_f dtheta",
-                FRIC,
-                "plant",
-                F_PLANT,
-                "-" + F_PLANT,
-                3,
-                k,
-            ),
-            _m(
-                f"plant eq. 3 ({form}): flip Coulomb + Stribeck",
-                FRIC,
-                "plant",
-                F_PLANT,
-                F_PLANT.replace("+ (fc", "- (fc"),
-                3,
-                k,
-            ),
-            _m(
-                f"plant eq. 3 ({form}): drop Stribeck",
-                FRIC,
-                "plant",
-                F_PLANT,
-                "b * dtheta + fc * s",
-                3,
-                k,
-            ),
-        )
-    ],
-    _m(
-        "plant eq. 3 (smooth sign, f_theta): flip f_theta",
-        FRIC,
-        "plant",
-        "+ fth * sin(",
-        "- fth * sin(",
-    ),
-    _m(
-        "plant eq. 3 (true sign): flip f_theta",
-        FRIC,
-        "plant",
-        "out += fth * sin(",
-        "out -= fth * sin(",
-    ),
-    _m(
-        "plant eq. 3: flip the smooth sign",
-        FRIC,
-        "plant",
-        "s = tanh(dtheta / vs)",
-        "s = -tanh(dtheta / vs)",
-        2,
-        0,
-    ),
-    _m(
-        "eq. 3 (friction_torque): flip f_theta",
-        FRIC,
-        S,
-        "f += p.f_theta * math.sin(",
-        "f -= p.f_theta * math.sin(",
-    ),
-    _m(
-        "eq. 3 (friction_torque): flip b_f dtheta",
-        FRIC,
-        S,
-        "f = p.b_f * dtheta +",
-        "f = -p.b_f * dtheta +",
-    ),
+    # the plant: generalized forces (plant_kernel.forces, docs/model.md)
+    _m("plant: flip the drive torque on the link", KERNEL, "plant", "gen[li] = tau",
+       "gen[li] = -tau"),
+    _m("plant: flip the motor torque", KERNEL, "plant", "gen[ri] = tau_motor[i] -",
+       "gen[ri] = -tau_motor[i] -"),
+    _m("plant: flip friction", KERNEL, "plant", "tau_motor[i] - fric -", "tau_motor[i] + fric -"),
+    _m("plant: drop friction", KERNEL, "plant", "tau_motor[i] - fric -", "tau_motor[i] -"),
+    _m("plant: friction at the link's rate", KERNEL, "plant", "xs[nq + ri] / gam",
+       "xs[nq + li] / gam"),
+    _m("plant: flip the drive's reaction on the rotor", KERNEL, "plant",
+       "- tau * (p[INV_GAM] - dek)", "+ tau * (p[INV_GAM] - dek)"),
+    _m("plant: flip the ripple's reaction e_k'", KERNEL, "plant", "(p[INV_GAM] - dek)",
+       "(p[INV_GAM] + dek)"),
+    _m("plant: drop the ripple's reaction e_k'", KERNEL, "plant", "(p[INV_GAM] - dek)",
+       "(p[INV_GAM])"),
+    _m("plant: flip e_k in the torsion", KERNEL, "plant", "dtheta = theta - xs[li] - ek",
+       "dtheta = theta - xs[li] + ek"),
+    _m("plant: drop e_k in the torsion", KERNEL, "plant", "dtheta = theta - xs[li] - ek",
+       "dtheta = theta - xs[li]"),
+    _m("plant: flip the torsion", KERNEL, "plant", "dtheta = theta - xs[li] - ek",
+       "dtheta = -(theta - xs[li] - ek)"),
+    # the kinematic error of the drive (harmonic_drive.ripple_law): plant, energy, initial state
+    _m("plant: flip the ripple e_k", HD, "plant", "return amplitude * math.sin(arg),",
+       "return -amplitude * math.sin(arg),"),
+    _m("plant: flip the ripple slope e_k'", HD, "plant", "2.0 * amplitude * math.cos(arg)",
+       "-2.0 * amplitude * math.cos(arg)"),
     # the task's references between the IK's knots (trajectory.KnotReference)
     _m("reference: flip a term of the Hermite basis", TRAJ, "reference",
        "10.0 * s3 - 15.0 * s4 + 6.0 * s5,", "10.0 * s3 + 15.0 * s4 + 6.0 * s5,"),
@@ -737,9 +621,6 @@ def run_tests(
         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
         AMENT_PREFIX_PATH=env.get("AMENT_PREFIX_PATH", sys.prefix),
         MPLBACKEND="Agg",
-        # the mutants are of the plain-Python plant; test_plant_kernel holds the compiled
-        # path to it (and builds compiled plants itself for the group "kernel")
-        RECONFIG_INSMC_COMPILED="0",
     )
     cmd = [
         sys.executable,

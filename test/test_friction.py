@@ -7,7 +7,7 @@ import pytest
 
 from reconfig_insmc.core.friction import (
     FrictionParams,
-    friction_function,
+    friction_law,
     friction_regressor,
     friction_torque,
     nominal_friction,
@@ -63,11 +63,35 @@ def test_smooth_sign_tends_to_the_sign():
         FrictionParams(0.016, 0.025, 0.012, 330.0),
     ],
 )
-def test_the_plants_bound_friction_is_eq3_bit_for_bit(p):
-    f = friction_function(p)
+def test_the_plants_compiled_friction_is_the_one_law_bit_for_bit(p):
+    """
+    The kernel compiles friction_law itself, and its numbers are the Python call's, bit for bit.
+
+    Each value is also held against eq. (3) written out here (the smooth sign where v_s > 0).
+    """
+    from reconfig_insmc.core import plant_kernel
+
+    assert plant_kernel._friction_law.py_func is friction_law
+    args = (p.b_f, p.f_c, p.f_s, p.f_tau, p.f_theta, p.f_theta_cycles, p.sign_velocity)
     rng = random.Random(11)
     for _ in range(2000):
         th = rng.uniform(-4.0, 4.0)
         w = rng.choice([rng.uniform(-1.0, 1.0), rng.uniform(-1e-2, 1e-2), rng.gauss(0.0, 1e-4)])
-        assert f(th, w) == friction_torque(th, w, p)
-    assert f(0.3, 0.0) == friction_torque(0.3, 0.0, p)
+        assert plant_kernel._friction_law(th, w, *args) == friction_torque(th, w, p)
+        s = math.tanh(w / p.sign_velocity) if p.sign_velocity > 0 else sgn(w)
+        by_hand = (p.b_f * w + (p.f_c + p.f_s * math.exp(-p.f_tau * w * w)) * s
+                   + p.f_theta * math.sin(p.f_theta_cycles * th) * s)
+        assert friction_torque(th, w, p) == pytest.approx(by_hand, rel=1e-13, abs=1e-16)
+    assert plant_kernel._friction_law(0.3, 0.0, *args) == friction_torque(0.3, 0.0, p) == 0.0
+
+
+def test_the_controllers_nominal_friction_is_the_plants_law_with_nominal_values():
+    """nominal_friction is friction_law with the true sign and no position term, bit for bit."""
+    rng = random.Random(5)
+    for _ in range(500):
+        w = rng.uniform(-1.0, 1.0)
+        par = (0.016, 0.025, 0.012, 330.0)
+        assert nominal_friction(w, *par) == friction_law(rng.uniform(-4, 4), w, *par, 0.0, 0.0,
+                                                         0.0)
+        p = FrictionParams(*par)
+        assert nominal_friction(w, *par) == friction_torque(0.0, w, p)

@@ -1,12 +1,12 @@
 """
-The plant's compiled path (plant_kernel) against the plain-Python one, which calls Pinocchio.
+The plant's compiled kernel (plant_kernel) against an independent oracle, and its cache.
 
-The forces (eq. (2), eq. (3), the ripple) and the RK4 bookkeeping use the same arithmetic in
-the same order on both paths: bit for bit. The accelerations are computed differently: the
-plain path calls Pinocchio's frame functions and its constrained ``forwardDynamics``, the
-compiled one solves the same system itself from ``computeAllTerms``'s data
-(``plant_kernel.acceleration``), so they agree to round-off, and the closed loop, which
-amplifies round-off, to a tolerance over a short run.
+The forces (eq. (2), eq. (3), the ripple) are the laws' Python functions compiled: the oracle
+(``test/_oracle_plant.py``) calls the same functions uncompiled, so the two agree bit for bit.
+The accelerations are computed differently: the oracle calls Pinocchio's frame functions and
+its constrained ``forwardDynamics``, the kernel solves the same system itself from
+``computeAllTerms``'s data (``plant_kernel.acceleration``), so they agree to round-off, and the
+closed loop, which amplifies round-off, to a tolerance over a short run.
 """
 
 from __future__ import annotations
@@ -17,18 +17,35 @@ import math
 import numpy as np
 import pytest
 
-from reconfig_insmc.core import plant as plant_module
+from _oracle_plant import OraclePlant
+from reconfig_insmc.core import plant_kernel as kn
+from reconfig_insmc.core import harmonic_drive as hd_module, simulation
 from reconfig_insmc.core.config import load_arm_config
 from reconfig_insmc.core.harmonic_drive import TrueDrive
 from reconfig_insmc.core.plant import Plant, SimulationAborted
 from reconfig_insmc.core.simulation import clear_shared_tracks, simulate
 
 
-def test_numba_is_there_and_plants_use_it_by_default(monkeypatch):
-    """The compiled path is there (numba is a pinned requirement), not skipped silently."""
-    monkeypatch.delenv("RECONFIG_INSMC_COMPILED", raising=False)
-    assert plant_module.kernel() is not None
-    assert Plant(load_arm_config("a")).compiled
+def test_the_cache_directory_follows_the_source_of_every_compiled_law(monkeypatch):
+    """
+    An edit of any law the kernel compiles, in its own module, names another cache directory.
+
+    numba's own cache checks only the file of the function it compiles; the kernel's
+    directory is named by a digest of every compiled source, so an edit of eq. (2) or (3)
+    can never run from a stale cache.
+    """
+    here = kn.cache_directory()
+    assert here == kn.CACHE and here.name.startswith("numba-")
+    real = kn.inspect.getsource
+    for law in kn._CALLEES + kn._LAWS:
+        monkeypatch.setattr(
+            kn.inspect, "getsource", lambda fn, law=law: real(fn) + ("#" if fn is law else "")
+        )
+        assert kn.cache_directory() != here, law.__name__
+    monkeypatch.setattr(kn.inspect, "getsource", real)
+    assert kn.cache_directory() == here
+    assert kn._drive_root.py_func.__module__ == "reconfig_insmc.core.harmonic_drive"
+    assert kn._wall.py_func.__module__ == "reconfig_insmc.core.config"
 
 
 def _variant(cfg, variant):
@@ -83,12 +100,12 @@ def _states(plant, rng, n):
         ("c3", "spatial"),
     ],
 )
-def test_compiled_forces_and_accelerations_equal_the_python_ones(name, variant, monkeypatch):
+def test_the_kernels_forces_and_accelerations_equal_the_oracles(name, variant, monkeypatch):
     """
     Forces, drive torques and warm starts bit for bit; accelerations and lambda to round-off.
 
-    The plain path's accelerations are Pinocchio's (frame functions and ``forwardDynamics``,
-    or ABA without the constraint): the check of the compiled constrained dynamics against
+    The oracle's accelerations are Pinocchio's (frame functions and ``forwardDynamics``, or
+    ABA without the constraint): the check of the compiled constrained dynamics against
     another implementation, for walls along an axis and tilted ones.
     """
     constrained = variant != "unconstrained"
@@ -99,17 +116,17 @@ def test_compiled_forces_and_accelerations_equal_the_python_ones(name, variant, 
         cfg = _spatial(_tilted(cfg, 0.4))
     elif constrained:
         cfg = _variant(cfg, variant)
-    py, cc = Plant(cfg, constrained, compiled=False), Plant(cfg, constrained, compiled=True)
-    assert not py.compiled and cc.compiled
+    py, cc = OraclePlant(cfg, constrained), Plant(cfg, constrained)  # both compiled by now
     calls = []
-    slow = TrueDrive._safeguarded
-    monkeypatch.setattr(
-        TrueDrive, "_safeguarded", lambda self, *a: calls.append(1) or slow(self, *a)
-    )
+    law = hd_module.torsion_law  # the oracle's drives call it once a root on the fast path
+    monkeypatch.setattr(hd_module, "torsion_law", lambda *a: calls.append(1) or law(*a))
     rng = np.random.default_rng(5)
+    iterated = 0
     for x, u in _states(py, rng, 60):
         q, v = x[:py.nq], x[py.nq:]
+        before = len(calls)
         g_py, tau_py = py._forces(q, v, u)
+        iterated += len(calls) - before > py.n  # the safeguarded iteration ran for a drive
         g_cc, tau_cc = cc._forces(q, v, u)
         assert g_py.tolist() == g_cc.tolist()
         assert tau_py == tau_cc
@@ -123,17 +140,17 @@ def test_compiled_forces_and_accelerations_equal_the_python_ones(name, variant, 
         assert abs(lam_py - lam_cc) <= 1e-12 * (1.0 + abs(lam_py))
         assert (lam_py == 0.0) == (not constrained)
         if constrained:
-            r_py, r_cc = py._evaluate(0.3, q, v, u, True), cc._evaluate(0.3, q, v, u, True)
-            assert np.max(np.abs(r_py[3] - r_cc[3])) <= 1e-14  # p_ee (m)
+            r_py, r_cc = py._evaluate(0.3, q, v, u), cc._evaluate(0.3, q, v, u)
+            assert np.max(np.abs(np.subtract(r_py[3], r_cc[3]))) <= 1e-14  # p_ee (m)
             assert abs(r_py[4] - r_cc[4]) <= 1e-14 and abs(r_py[5] - r_cc[5]) <= 1e-12
-    assert len(calls) > 10  # the safeguarded iteration was compared too, not only the fast path
+    assert iterated > 10  # far-off warm starts: the safeguarded iteration was compared too
 
 
 @pytest.mark.parametrize("constrained", [True, False])
-def test_compiled_steps_equal_the_python_ones(constrained):
+def test_the_plants_steps_equal_the_oracles(constrained):
     """Plant.step over 300 control periods, open loop: states and reports to 1e-9."""
     cfg = load_arm_config("b")
-    plants = [Plant(cfg, constrained, compiled=c) for c in (False, True)]
+    plants = [OraclePlant(cfg, constrained), Plant(cfg, constrained)]
     q0 = np.array(cfg.task.ik_guess)
     for p in plants:
         p.consistent_initial_state(q0, np.zeros(cfg.n))
@@ -181,53 +198,42 @@ def _tilted(cfg, angle):
     "name,controller,tilt", [("a", "insmc", 0.0), ("b", "smc", 0.0), ("c3", "insmc", 0.0),
                              ("a", "smc", 0.1)]
 )
-def test_compiled_closed_loop_equals_the_python_one(name, controller, tilt, monkeypatch):
+def test_the_closed_loop_equals_the_oracles(name, controller, tilt, monkeypatch):
     """
-    simulate() with RECONFIG_INSMC_COMPILED=0 and =1: every time series to 1e-7 in 0.4 s.
+    simulate() with the kernel's plant and with the oracle: every time series to 1e-7 in 0.4 s.
 
-    (The controllers' switching amplifies round-off: after 2 s the paths differ by up to
-    1e-6 rad in q.) The shipped walls are normal to a coordinate axis (the plain path takes
-    one row of the frame Jacobian); a tilted wall takes the projection of the normal.
+    (The controllers' switching amplifies round-off: after 2 s the two differ by up to
+    1e-6 rad in q.) The shipped walls are normal to a coordinate axis; a tilted wall takes the
+    projection of the normal.
     """
     cfg = load_arm_config(name) if not tilt else _tilted(load_arm_config(name), tilt)
-    assert (Plant(cfg)._axis is None) == bool(tilt)
     out = {}
-    for flag in ("0", "1"):
-        monkeypatch.setenv("RECONFIG_INSMC_COMPILED", flag)
+    for plant_class in (OraclePlant, Plant):
+        monkeypatch.setattr(simulation, "Plant", plant_class)
         clear_shared_tracks()
         arrays, events, counters = simulate(cfg, controller, 0.4)
         assert counters["aborted"] is None
-        out[flag] = arrays
+        out[plant_class] = arrays
     close = _close(1e-7)
-    for key, val in out["0"].items():
-        assert close(val, out["1"][key]), key
+    for key, val in out[OraclePlant].items():
+        assert close(val, out[Plant][key]), key
 
 
-def test_compiled_overload_is_the_same_event():
-    """A torsion beyond eq. (2)'s range aborts both paths with the same event."""
+def test_an_overload_is_the_oracles_event():
+    """A torsion beyond eq. (2)'s range aborts the kernel's plant and the oracle alike."""
     cfg = load_arm_config("a")
     events = []
-    for compiled in (False, True):
-        plant = Plant(cfg, compiled=compiled)
+    for plant_class in (OraclePlant, Plant):
+        plant = plant_class(cfg)
         plant.consistent_initial_state(np.array(cfg.task.ik_guess), np.zeros(cfg.n))
         x = plant.x.copy()
-        x[plant.ri[1]] += plant.gamma[1] * 2.0 * plant.drives[1].limit
+        x[plant.ri[1]] += plant.gamma[1] * 2.0 * TrueDrive(plant.hd[1]).limit
         plant.x = x
         with pytest.raises(SimulationAborted) as exc:
             plant.step([0.0] * cfg.n, 0.0, cfg.simulation.control_period)
         events.append(exc.value.event.as_dict())
     assert events[0] == events[1]
     assert events[0]["kind"] == "hd_overload" and events[0]["module"] == cfg.modules[1].name
-
-
-def test_the_switch(monkeypatch):
-    """RECONFIG_INSMC_COMPILED=0 selects the plain-Python path; the default is compiled."""
-    cfg = load_arm_config("a")
-    monkeypatch.delenv("RECONFIG_INSMC_COMPILED", raising=False)
-    assert Plant(cfg).compiled
-    monkeypatch.setenv("RECONFIG_INSMC_COMPILED", "0")
-    assert not Plant(cfg).compiled
-    assert Plant(cfg, compiled=True).compiled
 
 
 def test_a_plant_refuses_to_be_copied():
@@ -243,8 +249,6 @@ def test_a_plant_refuses_to_be_copied():
 
 def test_the_compiled_wall_is_the_configs():
     """The kernel's wall (config.ramped_sine compiled) equals PlaneConstraint.wall, ramp too."""
-    from reconfig_insmc.core import plant_kernel as kn
-
     for name in ("a", "b", "c3"):
         c = load_arm_config(name).constraint
         assert c.ramp > 0.0 and c.amplitude != 0.0
@@ -253,11 +257,11 @@ def test_the_compiled_wall_is_the_configs():
             assert got == c.wall(float(t))
 
 
-def test_the_compiled_path_refuses_a_model_whose_q_and_v_index_differently():
+def test_the_kernel_refuses_a_model_whose_q_and_v_index_differently():
     """A joint with nq != nv (here a free flyer) would misplace the kernel's v indexes."""
     import pinocchio as pin
 
-    plant = Plant(load_arm_config("a"), compiled=True)
+    plant = Plant(load_arm_config("a"))
     assert plant.model.nq == plant.model.nv  # the shipped arms: revolute joints only
     plant.model = pin.buildSampleModelHumanoidRandom()
     assert plant.model.nq != plant.model.nv
@@ -272,10 +276,8 @@ def test_the_entries_are_the_dispatchers_machine_code():
     And an entry is only taken for the very argument types it was compiled for: other types
     get the dispatching function back (which would compile or refuse them).
     """
-    from reconfig_insmc.core import plant_kernel as kn
-
     cfg = load_arm_config("c3")
-    plants = [Plant(cfg, compiled=True) for _ in range(2)]
+    plants = [Plant(cfg) for _ in range(2)]
     dispatched = plants[1]
     dispatching = (kn.first_stage_at, kn.next_stage_at, kn.last_stage_at)
     assert all(f is not g for f, g in zip(dispatched._stages, dispatching))
@@ -297,8 +299,7 @@ def test_the_entries_are_the_dispatchers_machine_code():
 
 
 def _integrate_with_array_arguments(p, tau, t0, t1):
-    """Plant._integrate_compiled as it was: the kernel's functions called with the arrays."""
-    from reconfig_insmc.core import plant_kernel as kn
+    """Plant._integrate as it was: the kernel's functions called with the arrays."""
     import pinocchio as pin
 
     n, nq, w = p.substeps, p.nq, p._w
@@ -329,13 +330,13 @@ def test_the_context_reaches_the_plants_own_arrays(name):
     context pointing at another plant's arrays would move that plant instead.
     """
     cfg = load_arm_config(name)
-    a, b = Plant(cfg, compiled=True), Plant(cfg, compiled=True)
+    a, b = Plant(cfg), Plant(cfg)
     for p in (a, b):
         p.consistent_initial_state(np.array(cfg.task.ik_guess), np.zeros(cfg.n))
     h = cfg.simulation.control_period
     for k in range(200):
         u = [0.4 * math.sin(0.02 * k + i) for i in range(cfg.n)]
-        a._integrate_compiled(a.saturate(u, k * h), k * h, (k + 1) * h)
+        a._integrate(a.saturate(u, k * h), k * h, (k + 1) * h)
         _integrate_with_array_arguments(b, b.saturate(u, k * h), k * h, (k + 1) * h)
         assert np.array_equal(a.x, b.x)
     assert np.array_equal(a._drv, b._drv)
@@ -344,9 +345,7 @@ def test_the_context_reaches_the_plants_own_arrays(name):
 
 def test_a_context_refuses_arrays_of_another_layout():
     """Wrong dtype, shape or memory order: the addresses would be read wrongly, so refused."""
-    from reconfig_insmc.core import plant_kernel as kn
-
-    p = Plant(load_arm_config("a"), compiled=True)
+    p = Plant(load_arm_config("a"))
     good = (p._w, p._idx, p._par, p._drv, p._geo, p._lf, p._ptr)
     assert kn.context(*good).tolist()[:7] == p._ptr.tolist()
     for i, bad in ((0, np.asfortranarray(p._w)), (1, p._idx.astype(np.int32)),

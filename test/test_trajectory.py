@@ -5,6 +5,8 @@ They satisfy the constraint and the path, and their rates are the time derivativ
 positions (central differences).
 """
 
+import math
+
 import numpy as np
 import pytest
 
@@ -111,26 +113,56 @@ def test_a_placement_that_is_a_copy_is_not_taken_for_a_view():
         assert np.array_equal(gen.end_effector(gen.q), slow.end_effector(slow.q))
 
 
-def test_the_direct_linear_algebra_is_numpys_to_the_bit():
-    """_Linalg's solve, det and inv: np.linalg's numbers; a singular solve raises as it does."""
-    from reconfig_insmc.core.trajectory import _linalg_errstate, _Linalg
+def test_the_fixed_order_linear_algebra_solves_inverts_and_factors():
+    """
+    Check linalg's solve, inverse and determinant against closed forms and their defining identities.
+
+    A x = b to round-off, A A^-1 = I, det of a product of a permutation, a unit lower and an
+    upper triangular factor (their known determinants), and Cramer's rule for 2 x 2.
+    """
+    from reconfig_insmc.core import linalg
 
     rng = np.random.default_rng(7)
     for n in (2, 3, 6):
         for _ in range(20):
             a = rng.normal(size=(n, n))
             b = rng.normal(size=n)
-            with _linalg_errstate():
-                assert np.array_equal(_Linalg.solve(a, b), np.linalg.solve(a, b))
-                assert np.array_equal(_Linalg.inv(a), np.linalg.inv(a))
-            assert _Linalg.det(a) == np.linalg.det(a)
-    singular = np.ones((2, 2))
-    with pytest.raises(np.linalg.LinAlgError):
-        np.linalg.solve(singular, np.ones(2))
-    with pytest.raises(np.linalg.LinAlgError), _linalg_errstate():
-        _Linalg.solve(singular, np.ones(2))
-    with pytest.raises(np.linalg.LinAlgError), _linalg_errstate():
-        _Linalg.inv(singular)
+            x = np.array(linalg.solve(a.tolist(), b.tolist()))
+            np.testing.assert_allclose(a @ x, b, rtol=0, atol=1e-11 * np.abs(a).sum())
+            inv = np.array(linalg.inverse(a.tolist()))
+            np.testing.assert_allclose(a @ inv, np.eye(n), rtol=0, atol=1e-10 * np.abs(a).sum())
+            lower = np.tril(rng.normal(size=(n, n)), -1) + np.eye(n)
+            upper = np.triu(rng.normal(size=(n, n)))
+            perm = np.eye(n)[rng.permutation(n)]
+            sign = round(float(np.linalg.det(perm)))  # +-1 exactly
+            m = perm @ lower @ upper
+            want = sign * float(np.prod(np.diag(upper)))
+            assert linalg.det(m.tolist()) == pytest.approx(want, rel=1e-9)
+    a, b, c, d = 3.0, -2.0, 5.0, 7.0
+    assert linalg.det([[a, b], [c, d]]) == pytest.approx(a * d - b * c, rel=1e-15)
+    assert linalg.solve([[a, b], [c, d]], [1.0, 2.0]) == pytest.approx(
+        [(d - 2.0 * b) / (a * d - b * c), (2.0 * a - c) / (a * d - b * c)], rel=1e-14)
+    singular = [[1.0, 1.0], [1.0, 1.0]]
+    assert linalg.det(singular) == 0.0
+    with pytest.raises(linalg.SingularMatrixError):
+        linalg.solve(singular, [1.0, 1.0])
+    with pytest.raises(linalg.SingularMatrixError):
+        linalg.inverse([[math.nan, 0.0], [0.0, 1.0]])
+
+
+def test_the_fixed_order_products_are_the_matrix_products():
+    """rows_dot and combine equal numpy's products to round-off, in every shape they take."""
+    from reconfig_insmc.core import linalg
+
+    rng = np.random.default_rng(3)
+    x, v = rng.normal(size=(40, 3)), rng.normal(size=3)
+    np.testing.assert_allclose(linalg.rows_dot(x, v), x @ v, rtol=1e-14, atol=1e-15)
+    basis, coef = rng.normal(size=(60, 6)), rng.normal(size=(6, 4))
+    np.testing.assert_allclose(linalg.combine(basis, coef), basis @ coef, rtol=1e-13, atol=1e-14)
+    assert linalg.matvec([[1.0, 2.0], [3.0, 4.0]], [5.0, 6.0]) == [17.0, 39.0]
+    assert linalg.norm([3.0, 4.0]) == 5.0
+    with pytest.raises(ValueError, match="rows of 3 entries against a vector of 2"):
+        linalg.rows_dot(x, [1.0, 2.0])
 
 
 def test_a_singular_newton_step_is_an_ik_error(monkeypatch):
@@ -153,10 +185,10 @@ def test_a_singular_newton_step_is_an_ik_error(monkeypatch):
 
 def test_non_finite_numbers_in_the_ik_are_ik_errors(monkeypatch):
     """
-    Under the solve's error state an invalid operation raises; it is an IKError, named.
+    Check that non-finite numbers in the IK are IKErrors, named.
 
-    An infinite residual (a Newton step that overflowed), and a non-finite task Jacobian at
-    the end of a solve: IKError each time, not numpy's LinAlgError.
+    A non-finite residual (an invalid operation inside it, a Newton step that overflowed) and a
+    non-finite task Jacobian at the end of a solve: IKError each time.
     """
     from reconfig_insmc.core.trajectory import IKError
 
@@ -166,10 +198,11 @@ def test_non_finite_numbers_in_the_ik_are_ik_errors(monkeypatch):
     def overflowed(q, val):
         F, A = residual(q, val)
         inf = np.full_like(F, np.inf)
-        return F + (inf - inf), A  # an invalid operation inside the residual
+        with np.errstate(invalid="ignore"):
+            return F + (inf - inf), A  # an invalid operation inside the residual
 
     monkeypatch.setattr(gen, "_residual", overflowed)
-    with pytest.raises(IKError):
+    with pytest.raises(IKError, match="non-finite task residual"):
         gen(0.0)
     monkeypatch.undo()
     gen = ReferenceGenerator(load_arm_config("a"))

@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from reconfig_insmc.core import linalg
 from reconfig_insmc.core.config import ArmConfig, load_arm_config
 from reconfig_insmc.core.metrics import compute_metrics
 from reconfig_insmc.core.simulation import load_timeseries, save_timeseries, simulate
@@ -150,7 +151,7 @@ def constraint_jacobian(cfg: ArmConfig, q_link: np.ndarray) -> np.ndarray:
     for k, row in enumerate(np.asarray(q_link, dtype=float)):
         q[li] = row
         J = pin.computeFrameJacobian(model, data, q, arm.ee_frame, pin.LOCAL_WORLD_ALIGNED)
-        out[k] = normal @ J[:3, li]
+        out[k] = linalg.rows_dot(J[:3, li].T, normal)
     return out
 
 

@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from reconfig_insmc.analysis.experiments import EXPERIMENT_CONTROLLERS, metrics_for
-from reconfig_insmc.core.config import ArmConfig, ModuleSpec
+from reconfig_insmc.core.config import ArmConfig, inertia_problem, ModuleSpec
 from reconfig_insmc.core.simulation import simulate
 
 SUMMARY_FORMAT = "reconfig_insmc.montecarlo/1"
@@ -78,13 +78,6 @@ def sample_seed(seed: int, sample: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint64)[0])
 
 
-def _valid_inertia(i6: tuple[float, ...]) -> bool:
-    ixx, iyy, izz, ixy, ixz, iyz = i6
-    eig = np.linalg.eigvalsh(np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]))
-    a, b, c = sorted(eig)
-    return bool(a > 0.0 and c <= a + b + 1e-12)
-
-
 def draw_module(
     m: ModuleSpec, rng: np.random.Generator, spread: float
 ) -> tuple[ModuleSpec, dict]:
@@ -110,7 +103,7 @@ def draw_module(
         s = np.sqrt(1.0 + spread * rng.uniform(-1.0, 1.0, 3))
         t = t0 * np.outer(s, s)  # S I S with S = diag(sqrt(factor)): symmetric, positive
         inertia = tuple(float(x) for x in (t[0, 0], t[1, 1], t[2, 2], t[0, 1], t[0, 2], t[1, 2]))
-        if _valid_inertia(inertia):
+        if inertia_problem(inertia) is None:
             break
     else:
         raise MonteCarloError(

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from reconfig_insmc.core import linalg  # noqa: E402
+
 COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
 CTRL_STYLE = {"smc": dict(color="tab:red", lw=0.8), "insmc": dict(color="tab:blue", lw=1.0)}
 CTRL_LABEL = {"smc": "SMC", "insmc": "INSMC"}
@@ -73,14 +75,14 @@ def constraint_figure(runs: dict, path: Path) -> None:
             style = CTRL_STYLE[ctrl]
             axes[0, c].plot(t, a["lambda"], label=CTRL_LABEL[ctrl], **style)
             u = np.asarray(meta["task_direction"])
-            axes[1, c].plot(t, a["ee"] @ u, label=f"{CTRL_LABEL[ctrl]} actual", **style)
-            err = np.linalg.norm(a["ee"] - a["ee_ref"], axis=1) * 1e3
+            along = linalg.rows_dot(a["ee"], u)
+            axes[1, c].plot(t, along, label=f"{CTRL_LABEL[ctrl]} actual", **style)
+            err = linalg.row_norms(a["ee"] - a["ee_ref"]) * 1e3
             axes[2, c].plot(t, err, label=CTRL_LABEL[ctrl], **style)
         first = next(iter(runs[cfg].values()))
         u = np.asarray(first["meta"]["task_direction"])
-        axes[1, c].plot(
-            first["arrays"]["t"], first["arrays"]["ee_ref"] @ u, "k--", lw=1.0, label="desired"
-        )
+        desired = linalg.rows_dot(first["arrays"]["ee_ref"], u)
+        axes[1, c].plot(first["arrays"]["t"], desired, "k--", lw=1.0, label="desired")
         axes[0, c].set_title(f"Configuration {cfg}")
         axes[0, c].set_ylabel("constraint force lambda (N)")
         axes[1, c].set_ylabel(f"end effector along {_axis_name(u)} (m)")

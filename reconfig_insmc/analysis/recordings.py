@@ -28,6 +28,7 @@ from reconfig_insmc.bag.mcap_common import (
 from reconfig_insmc.bag.msg_types import message_class
 from reconfig_insmc.bag.reader import read_messages
 from reconfig_insmc.bag.run_meta import json_of, read_run_meta
+from reconfig_insmc.core import linalg
 from reconfig_insmc.core.interfaces import (
     CONSTRAINT_FORCE,
     EE_ACTUAL,
@@ -441,10 +442,11 @@ def _assemble(
     arrays.update(cols)
     arrays["tau_fc"] = efforts[:, :n]
     normal = np.asarray(meta["constraint_normal"], dtype=float)
-    arrays["lambda"] = aligned(CONSTRAINT_FORCE, 3) @ normal
+    arrays["lambda"] = linalg.rows_dot(aligned(CONSTRAINT_FORCE, 3), normal)
     arrays["ee"] = aligned(EE_ACTUAL, 3)
     arrays["ee_ref"] = aligned(EE_DESIRED, 3)
-    arrays["phi"] = arrays["ee"] @ normal - _wall(meta["constraint"], arrays["t"] - view["t0"])
+    wall = _wall(meta["constraint"], arrays["t"] - view["t0"])
+    arrays["phi"] = linalg.rows_dot(arrays["ee"], normal) - wall
     arrays["dphi"] = np.full(S, np.nan)
     order = (
         "t",

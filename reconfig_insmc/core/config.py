@@ -384,19 +384,29 @@ def _load_yaml(path: Path, ref: tuple[Path, str] | None = None) -> dict:
     return data
 
 
-def _inertia_positive(n: _Node, name: str, i6: tuple[float, ...]) -> None:
-    import numpy as np
+def inertia_problem(i6: tuple[float, ...]) -> str | None:
+    """
+    Return what makes a rigid body's inertia (ixx, iyy, izz, ixy, ixz, iyz) unphysical, or None.
+
+    It must be positive definite, and its principal moments must meet the triangle inequality
+    (each at most the sum of the other two, to 1e-12 kg m^2). The eigenvalues in closed form
+    (:func:`linalg.symmetric_eigenvalues_3x3`), so a decision never depends on LAPACK's kernel.
+    """
+    from reconfig_insmc.core.linalg import symmetric_eigenvalues_3x3
 
     ixx, iyy, izz, ixy, ixz, iyz = i6
-    m = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    eig = np.linalg.eigvalsh(m)
-    if eig.min() <= 0.0:
-        raise n.err(
-            name, f"inertia must be positive definite, smallest eigenvalue {eig.min():.3g}"
-        )
-    a, b, c = sorted(eig)
+    a, b, c = symmetric_eigenvalues_3x3([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    if a <= 0.0:
+        return f"inertia must be positive definite, smallest eigenvalue {a:.3g}"
     if c > a + b + 1e-12:
-        raise n.err(name, "inertia violates the triangle inequality (not a physical body)")
+        return "inertia violates the triangle inequality (not a physical body)"
+    return None
+
+
+def _inertia_positive(n: _Node, name: str, i6: tuple[float, ...]) -> None:
+    problem = inertia_problem(i6)
+    if problem:
+        raise n.err(name, problem)
 
 
 # --------------------------------------------------------------------------- parsing

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from reconfig_insmc.core.friction import FrictionParams, friction_regressor, nominal_friction, sgn
-from reconfig_insmc.core.harmonic_drive import HALF_PI, HarmonicDriveParams, wave_generator_offset
+from reconfig_insmc.core.harmonic_drive import HarmonicDriveParams, torque_estimate_clamped
 
 
 # --------------------------------------------------------------------------- parameters
@@ -147,23 +147,6 @@ class ControllerEvent:
     t: float
     kind: str
     detail: str
-
-
-def torque_estimate_clamped(
-    dtheta: float, tau_w: float, p: HarmonicDriveParams, margin: float = 1e-3
-) -> tuple[float, bool]:
-    """
-    Eq. (2) as the controller evaluates it, with the tan() argument clamped to its domain.
-
-    Returns (tau_fc_hat (N m), out_of_domain). Out of domain the argument is held at
-    +-(pi/2 - margin): the estimate is large but finite, and the caller records a named event.
-    """
-    arg = p.c_f * p.k_f0 * (dtheta - wave_generator_offset(tau_w, p))
-    lim = HALF_PI - margin
-    if -lim < arg < lim:
-        return math.tan(arg) / p.c_f, False
-    arg = lim if arg > 0 else -lim
-    return math.tan(arg) / p.c_f, True
 
 
 def _check_finite(meas: ModuleMeasurement, ref: JointReference, t: float) -> None:

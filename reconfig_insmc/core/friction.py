@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
 
 
 @dataclass(frozen=True)
@@ -43,72 +42,53 @@ def sgn(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-def friction_sign(dtheta: float, p: FrictionParams) -> float:
-    """sgn(dtheta), or its smooth version tanh(dtheta/v_s) when ``p.sign_velocity > 0``."""
-    if p.sign_velocity > 0.0:
-        return math.tanh(dtheta / p.sign_velocity)
-    return sgn(dtheta)
+def friction_law(
+    theta: float,
+    dtheta: float,
+    b_f: float,
+    f_c: float,
+    f_s: float,
+    f_tau: float,
+    f_theta: float,
+    cycles: float,
+    sign_velocity: float,
+) -> float:
+    """
+    Eq. (3), the one spelling of it: friction torque (N m) at theta (rad) and dtheta (rad/s).
+
+    ``b_f dtheta + (f_c + f_s exp(-f_tau dtheta^2)) s + f_theta sin(cycles theta) s`` with
+    ``s = tanh(dtheta / sign_velocity)`` for ``sign_velocity > 0`` (the plant, D6) and the true
+    sign otherwise (the controllers, as printed); the position term only where ``f_theta != 0``.
+    Units as in :class:`FrictionParams`. Plain floats and ``math`` only: the plant's compiled
+    kernel compiles this very function (:mod:`reconfig_insmc.core.plant_kernel`), and the
+    Python callers (:func:`friction_torque`, :func:`nominal_friction`) call it as it is.
+    """
+    if sign_velocity > 0.0:
+        s = math.tanh(dtheta / sign_velocity)
+    else:  # sgn(dtheta), written out: the kernel compiles this function alone
+        s = 1.0 if dtheta > 0.0 else (-1.0 if dtheta < 0.0 else 0.0)
+    f = b_f * dtheta + (f_c + f_s * math.exp(-f_tau * dtheta * dtheta)) * s
+    if f_theta != 0.0:
+        f += f_theta * math.sin(cycles * theta) * s
+    return f
 
 
 def friction_torque(theta: float, dtheta: float, p: FrictionParams) -> float:
-    """Eq. (3): friction torque (N m) at angle theta (rad) and rate dtheta (rad/s)."""
-    s = friction_sign(dtheta, p)
-    f = p.b_f * dtheta + (p.f_c + p.f_s * math.exp(-p.f_tau * dtheta * dtheta)) * s
-    if p.f_theta != 0.0:
-        f += p.f_theta * math.sin(p.f_theta_cycles * theta) * s  # position_dependent_friction
-    return f
-
-
-def friction_function(p: FrictionParams) -> Callable[[float, float], float]:
-    """
-    Eq. (3) of one joint as a function ``f(theta, dtheta)`` (N m), its parameters bound once.
-
-    The same arithmetic as :func:`friction_torque`, in the same order, so the two agree bit for
-    bit; this form is for the plant's inner loop.
-    """
-    b, fc, fs, ft, fth, cyc, vs = (
-        p.b_f,
-        p.f_c,
-        p.f_s,
-        p.f_tau,
-        p.f_theta,
-        p.f_theta_cycles,
+    """Eq. (3) with the parameters ``p``: friction torque (N m) at theta (rad), dtheta (rad/s)."""
+    return friction_law(
+        theta, dtheta, p.b_f, p.f_c, p.f_s, p.f_tau, p.f_theta, p.f_theta_cycles,
         p.sign_velocity,
     )
-    exp, sin, tanh = math.exp, math.sin, math.tanh
-    if vs > 0.0 and fth != 0.0:
-
-        def f(theta: float, dtheta: float) -> float:
-            s = tanh(dtheta / vs)
-            f = b * dtheta + (fc + fs * exp(-ft * dtheta * dtheta)) * s
-            return f + fth * sin(cyc * theta) * s
-
-    elif vs > 0.0:
-
-        def f(theta: float, dtheta: float) -> float:
-            s = tanh(dtheta / vs)
-            return b * dtheta + (fc + fs * exp(-ft * dtheta * dtheta)) * s
-
-    else:
-
-        def f(theta: float, dtheta: float) -> float:
-            s = sgn(dtheta)
-            out = b * dtheta + (fc + fs * exp(-ft * dtheta * dtheta)) * s
-            if fth != 0.0:
-                out += fth * sin(cyc * theta) * s
-            return out
-
-    return f
-
-
-def position_dependent_friction(theta: float, dtheta: float, p: FrictionParams) -> float:
-    """f_theta(theta, dtheta) of eq. (3) (N m): ``f_theta sin(cycles * theta) sgn(dtheta)``."""
-    return p.f_theta * math.sin(p.f_theta_cycles * theta) * friction_sign(dtheta, p)
 
 
 def nominal_friction(dtheta: float, b_f: float, f_c: float, f_s: float, f_tau: float) -> float:
-    """Return the nominal friction f_hat of eq. (24) (N m): the true sign, no position term."""
-    return b_f * dtheta + (f_c + f_s * math.exp(-f_tau * dtheta * dtheta)) * sgn(dtheta)
+    """
+    Return the nominal friction f_hat of eq. (24) (N m): eq. (3), true sign, no position term.
+
+    :func:`friction_law` with the controller's nominal parameters, ``f_theta = 0`` and
+    ``sign_velocity = 0``: the plant's function with nominal values.
+    """
+    return friction_law(0.0, dtheta, b_f, f_c, f_s, f_tau, 0.0, 0.0, 0.0)
 
 
 def friction_regressor(

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from reconfig_insmc.core import linalg
+
 
 def rms(x: np.ndarray, axis=0) -> np.ndarray:
     """Root mean square along ``axis``."""
@@ -77,11 +79,11 @@ def compute_metrics(
         )
     lam = arrays["lambda"]
     ee_vec = arrays["ee"] - arrays["ee_ref"]
-    ee_err = np.linalg.norm(ee_vec, axis=1)
+    ee_err = linalg.row_norms(ee_vec)
     ee = {"rms_error_m": float(rms(ee_err)), "max_error_m": float(np.max(ee_err))}
     if task_direction is not None:
         d = np.asarray(task_direction, dtype=float)
-        ee["along_path_rms_error_m"] = float(rms(ee_vec @ (d / np.linalg.norm(d))))
+        ee["along_path_rms_error_m"] = float(rms(linalg.rows_dot(ee_vec, d / linalg.norm(d))))
     return {
         "config": config,
         "controller": controller,

@@ -1,26 +1,33 @@
 """
 The plant's compiled parts (numba): eqs. (2) and (3), the RK4 bookkeeping, the constrained solve.
 
+This is the plant's one implementation of its dynamics; there is no second, plain-Python copy.
+The laws are compiled from their one spelling in the modules that state them:
+:func:`~reconfig_insmc.core.friction.friction_law` (eq. 3),
+:func:`~reconfig_insmc.core.harmonic_drive.drive_root` with
+:func:`~reconfig_insmc.core.harmonic_drive.torsion_law` (eq. 2's true root),
+:func:`~reconfig_insmc.core.harmonic_drive.ripple_law` (the kinematic error of eq. 5) and
+:func:`~reconfig_insmc.core.config.ramped_sine` (the wall's motion); the controllers and the
+Python helpers call the same functions uncompiled. Here they are combined into the generalized
+forces (:func:`forces`) and the constrained forward dynamics (:func:`acceleration`), which the
+tests hold against Pinocchio's ``forwardDynamics`` and RNEA as independent oracles.
+
 One call per evaluation of the dynamics: :func:`stage` forms the RK4 stage state from the
 previous stage's derivative and computes the generalized forces of the drives, friction and
-motors at it (the same arithmetic, in the same order, as :meth:`Plant._generalized_forces`,
-:meth:`TrueDrive.torque` and :func:`friction_function`, so the numbers agree bit for bit);
-:func:`finish` combines the four stages. Pinocchio's one call stays in Python between them.
-
-The constrained dynamics follow in the same call (:func:`next_stage`, :func:`last_stage`):
-after the plant's one ``computeAllTerms`` of the stage state, :func:`acceleration` reads
-Pinocchio's data by address and solves for the accelerations and lambda, so an evaluation is
-one Pinocchio call and one compiled call. Its numbers agree with the plain path's Pinocchio
-frame functions and ``forwardDynamics`` to round-off, not bit for bit.
+motors at it; :func:`finish` combines the four stages. Pinocchio's one call stays in Python
+between them. After the plant's one ``computeAllTerms`` of the stage state,
+:func:`acceleration` reads Pinocchio's data by address and solves for the accelerations and
+lambda, so an evaluation is one Pinocchio call and one compiled call. Every sum here is a plain
+loop in a fixed order: no BLAS or LAPACK, whose kernels change with the processor.
 
 Layout of the arrays (one row per module):
 
-* ``idx``: link index, rotor index, friction form (0: smooth sign and f_theta, 1: smooth sign,
-  2: true sign);
+* ``idx``: link index, rotor index;
 * ``par``: gamma, 1/gamma, kinematic-error amplitude and phase; friction b_f, f_c, f_s, f_tau,
-  f_theta, cycles, v_s; drive cf, k, a, wg, wg_slope, cfk, limit (:data:`NPAR` columns);
+  f_theta, cycles, v_s; the drive's constants of :func:`harmonic_drive.drive_constants` (cf, k,
+  cfk, c_w, wg, wg_slope, limit) (:data:`NPAR` columns);
 * ``drv``: the drive's last root tau, its torsion, and the inverse's first two derivatives
-  (the warm start of :class:`TrueDrive`);
+  (the warm start of :func:`harmonic_drive.drive_root`);
 * ``w``, the work array of one RK4 step (:data:`WORK_ROWS` rows of 2 nq): row :data:`X` the
   step's start state, rows :data:`K1` to K1 + 2 the first three stage derivatives, :data:`XS`
   the stage state, :data:`GEN` the generalized forces (first nq), :data:`TAU` the motor
@@ -35,26 +42,103 @@ Few arrays per call: numba unboxes each array argument of a call from Python, 0.
 apiece, and the plant makes 10 calls a period. Pinocchio's seven arrays are read by address
 instead of passed as views, and so are the plant's own: the plant steps with
 :func:`first_stage_at`, :func:`next_stage_at` and :func:`last_stage_at`, whose one array
-argument is the :func:`context` of all of them (a call of :func:`next_stage` 1.48 us, of
-:func:`next_stage_at` 0.84 us, for A).
+argument is the :func:`context` of all of them.
+
+Numba caches compiled code on disk, but it checks only the file of each function it compiles,
+not the files of the functions inlined into it. So the cache lives in a directory named by a
+digest of the source of every function compiled here (:func:`cache_directory`): a change to
+any of the laws, wherever it is written, compiles anew.
 """
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+import hashlib
+import inspect
 import math
+import os
+from pathlib import Path
+import shutil
 
+import numba
+from numba import carray, typeof, types
+from numba.extending import intrinsic, register_jitable
 import numpy as np
-from numba import carray, njit, typeof, types
-from numba.extending import intrinsic
 
-from reconfig_insmc.core.config import ramped_sine
+from reconfig_insmc.core import config as _config, friction as _friction_mod
+from reconfig_insmc.core import harmonic_drive as _hd
 
-_wall = njit(cache=True)(ramped_sine)  # the very function of PlaneConstraint.wall, compiled
+#: the laws compiled here, where they are written (callees registered first)
+_CALLEES = (_hd.offset_law, _hd.torsion_law)
+_LAWS = (_friction_mod.friction_law, _hd.drive_root, _hd.ripple_law, _config.ramped_sine)
+
+
+def cache_directory() -> Path:
+    """
+    Return the directory of the compiled code: named by a digest of every compiled source.
+
+    The digest covers this module's file and the source of each law it compiles, so an edit
+    of eq. (2) or (3) in its own module gives a new directory, never a stale cache. Beside this
+    file when it is writable (``__pycache__``), else in the user's cache directory.
+    """
+    h = hashlib.sha256(Path(__file__).read_bytes())
+    for fn in _CALLEES + _LAWS:
+        h.update(inspect.getsource(fn).encode())
+    name = f"numba-{h.hexdigest()[:16]}"
+    local = Path(__file__).resolve().parent / "__pycache__"
+    if os.access(local if local.exists() else local.parent, os.W_OK):
+        return local / name
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "reconfig_insmc" / name
+
+
+@contextmanager
+def _caching_in(directory: Path):
+    """Compile the functions decorated in the block with their cache in ``directory``."""
+    before = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = str(directory)
+    try:
+        yield
+    finally:
+        numba.config.CACHE_DIR = before
+
+
+def _prune(directory: Path) -> None:
+    """Remove the caches of earlier sources beside ``directory`` (best effort)."""
+    try:
+        for old in directory.parent.glob("numba-*"):
+            if old != directory and old.is_dir():
+                shutil.rmtree(old, ignore_errors=True)
+    except OSError:
+        pass
+
+
+CACHE = cache_directory()
+_prune(CACHE)
+for _fn in _CALLEES:  # callable from compiled code, and still the plain function in Python
+    register_jitable(_fn)
+
+
+def njit(*args, **kwargs):
+    """Compile with ``numba.njit(cache=True)``, the cache in :data:`CACHE` (both forms)."""
+    def deco(fn):
+        with _caching_in(CACHE):
+            return numba.njit(cache=True, **kwargs)(fn)
+
+    if args and callable(args[0]):
+        return deco(args[0])
+    return deco
+
+
+_friction_law = njit(_friction_mod.friction_law)  # eq. (3)
+_drive_root = njit(_hd.drive_root)  # eq. (2)'s true root
+_ripple = njit(_hd.ripple_law)  # the kinematic error and its derivative (eq. 5's ripple)
+_wall = njit(_config.ramped_sine)  # the very function of PlaneConstraint.wall
 
 NPAR = 18
 GAM, INV_GAM, KA, KPH = 0, 1, 2, 3
 B, FC, FS, FT, FTH, CYC, VS = 4, 5, 6, 7, 8, 9, 10
-CF, K, A, WG, WGS, CFK, LIM = 11, 12, 13, 14, 15, 16, 17
+CF, K, CFK, CW, WG, WGS, LIM = 11, 12, 13, 14, 15, 16, 17
 X, K1, XS, GEN, TAU = 0, 1, 4, 5, 6  # rows of the work array w
 ACC, AFREE, MJN, JN = 7, 8, 9, 10  # ... and its rows of the constrained dynamics (first nq)
 WORK_ROWS = 11
@@ -64,85 +148,17 @@ WALL = 9  # the wall's offset, amplitude, omega, phase and ramp (config.ramped_s
 SUPPORT = 14  # and the support mask (nq entries)
 
 
-@njit(cache=True)
-def _safeguarded(p, dtheta, tau, r):
-    """Safeguarded Newton iteration of eq. (2) (:meth:`TrueDrive._safeguarded`)."""
-    cf, k, a, wg, wg_slope, cfk = p[CF], p[K], p[A], p[WG], p[WGS], p[CFK]
-    lo, hi = -math.inf, math.inf
-    e = ct = g = slope = 0.0
-    for _ in range(80):
-        e = math.exp(-a * abs(tau))
-        off = wg * (1.0 - e)
-        ct = cf * tau
-        r = math.atan(ct) / cfk + (off if tau >= 0.0 else -off) - dtheta
-        g = 1.0 + ct * ct
-        slope = 1.0 / (k * g) + e * wg_slope
-        if r == 0.0:
-            return tau, tau, e, ct, g, slope
-        if r > 0.0:
-            hi = tau
-        else:
-            lo = tau
-        new = tau - r / slope
-        if not lo < new < hi:
-            if lo == -math.inf:
-                new = hi - 2.0 * abs(hi) - 1.0
-            elif hi == math.inf:
-                new = lo + 2.0 * abs(lo) + 1.0
-            else:
-                new = 0.5 * (lo + hi)
-        if abs(new - tau) <= 1e-9 * (1.0 + abs(tau)):
-            return new, tau, e, ct, g, slope
-        tau = new
-    return tau, tau, e, ct, g, slope
-
-
-@njit(cache=True)
-def _drive_torque(p, d, dtheta):
-    """Eq. (2)'s root at torsion dtheta, warm-started from ``d`` (:meth:`TrueDrive.torque`)."""
-    cf, k, a, wg_slope = p[CF], p[K], p[A], p[WGS]
-    step = dtheta - d[1]
-    tau = d[0] + step * (d[2] + d[3] * step)
-    e = math.exp(-a * abs(tau))
-    ct = cf * tau
-    g = 1.0 + ct * ct
-    r = math.atan(ct) / p[CFK] + (p[WG] * (1.0 - e) if tau >= 0.0 else p[WG] * (e - 1.0))
-    r -= dtheta
-    slope = 1.0 / (k * g) + e * wg_slope
-    new = tau - r / slope
-    if abs(new - tau) > 1e-9 * (1.0 + abs(tau)):
-        new, tau, e, ct, g, slope = _safeguarded(p, dtheta, tau, r)
-    ewa = a * e * wg_slope
-    curv = -2.0 * cf * ct / (k * g * g) - (ewa if tau >= 0.0 else -ewa)
-    d1 = 1.0 / slope
-    d[0], d[1], d[2], d[3] = new, dtheta, d1, -0.5 * curv * d1 * d1 * d1
-    return new
-
-
-@njit(cache=True)
-def _friction(p, form, theta, dtheta):
-    """Eq. (3) of one joint (:func:`friction_function`, its three forms)."""
-    b, fc, fs, ft = p[B], p[FC], p[FS], p[FT]
-    if form == 0:
-        s = math.tanh(dtheta / p[VS])
-        f = b * dtheta + (fc + fs * math.exp(-ft * dtheta * dtheta)) * s
-        return f + p[FTH] * math.sin(p[CYC] * theta) * s
-    if form == 1:
-        s = math.tanh(dtheta / p[VS])
-        return b * dtheta + (fc + fs * math.exp(-ft * dtheta * dtheta)) * s
-    s = 1.0 if dtheta > 0.0 else (-1.0 if dtheta < 0.0 else 0.0)
-    out = b * dtheta + (fc + fs * math.exp(-ft * dtheta * dtheta)) * s
-    if p[FTH] != 0.0:
-        out += p[FTH] * math.sin(p[CYC] * theta) * s
-    return out
-
-
-@njit(cache=True)
+@njit
 def forces(xs, nq, tau_motor, idx, par, drv, gen):
     """
-    Generalized forces at the state ``xs`` into ``gen``; 0, or 1 + the overloaded module.
+    Write the generalized forces (N m) at the state ``xs`` into ``gen``: 0, or the overload.
 
-    On an overload, ``drv[i, 1]`` is left as it was and ``gen`` is incomplete.
+    Returns (0, 0.0), or (1 + the overloaded module, its torsion (rad)).
+
+    Link joint i gets the true drive torque tau_fc of eq. (2) at the effective torsion
+    ``theta_m/gamma - q - e_k(theta_m)``; rotor joint i the motor torque minus the friction of
+    eq. (3) and the drive's reaction ``tau_fc (1/gamma - e_k'(theta_m))`` (docs/model.md). On an
+    overload, ``drv[i]`` is left as it was and ``gen`` is incomplete.
     """
     for i in range(idx.shape[0]):
         li, ri = idx[i, 0], idx[i, 1]
@@ -151,27 +167,22 @@ def forces(xs, nq, tau_motor, idx, par, drv, gen):
         th_m = xs[ri]
         gam = p[GAM]
         theta = th_m / gam
-        ka = p[KA]
-        if ka != 0.0:
-            arg = 2.0 * th_m + p[KPH]
-            ek = ka * math.sin(arg)
-            dek = 2.0 * ka * math.cos(arg)
-        else:
-            ek = dek = 0.0
+        ek, dek = _ripple(th_m, p[KA], p[KPH])
         dtheta = theta - xs[li] - ek
         lim = p[LIM]
         if not -lim < dtheta < lim:
             return i + 1, dtheta
-        tau = _drive_torque(p, d, dtheta)
+        tau, d1, d2 = _drive_root(dtheta, d[0], d[1], d[2], d[3], p[CF], p[K], p[CFK], p[CW],
+                                  p[INV_GAM], p[WG], p[WGS])
+        d[0], d[1], d[2], d[3] = tau, dtheta, d1, d2
         gen[li] = tau
-        gen[ri] = (
-            tau_motor[i] - _friction(p, idx[i, 2], theta, xs[nq + ri] / gam)
-            - tau * (p[INV_GAM] - dek)
-        )
+        fric = _friction_law(theta, xs[nq + ri] / gam, p[B], p[FC], p[FS], p[FT],
+                             p[FTH], p[CYC], p[VS])
+        gen[ri] = tau_motor[i] - fric - tau * (p[INV_GAM] - dek)
     return 0, 0.0
 
 
-@njit(cache=True)
+@njit
 def stage(w, s, c, a, nq, idx, par, drv):
     """
     Form RK4 stage s in ``w[XS]`` and compute the forces there into ``w[GEN]`` (:func:`forces`).
@@ -196,7 +207,7 @@ def stage(w, s, c, a, nq, idx, par, drv):
     return forces(xs, nq, w[TAU], idx, par, drv, w[GEN])
 
 
-@njit(cache=True)
+@njit
 def finish(w, a, nq, h6):
     """Finish the RK4 step in place: k_4 = (v of w[XS], a), x += h6 (k1 + 2 (k2 + k3) + k4)."""
     x, xs, k1, k2, k3 = w[X], w[XS], w[K1], w[K1 + 1], w[K1 + 2]
@@ -223,7 +234,7 @@ _at = _pointer_at(types.float64)  # Pinocchio's data (Plant._data_addresses), th
 _at_int = _pointer_at(types.int64)  # the plant's idx
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def _cholesky_solve(lf, nq, x):
     """Solve L L^T x = b in place (b given in x; L: the lower factor in ``lf``)."""
     for i in range(nq):  # forward substitution: L z = b
@@ -238,7 +249,7 @@ def _cholesky_solve(lf, nq, x):
         x[i] = s / lf[i, i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(error_model="numpy")
 def acceleration(w, geo, ptr, t, lf):
     """
     Solve the constrained forward dynamics at ``w[XS]``, after a computeAllTerms there.
@@ -336,14 +347,14 @@ def acceleration(w, geo, ptr, t, lf):
     rep[PEE], rep[PEE + 1], rep[PEE + 2] = p0, p1, p2
 
 
-@njit(cache=True)
+@njit
 def next_stage(w, s, c, idx, par, drv, geo, ptr, t, lf):
     """:func:`acceleration` of stage s - 1 (at time t), then :func:`stage` s: one call each."""
     acceleration(w, geo, ptr, t, lf)
     return stage(w, s, c, w[ACC], w.shape[1] // 2, idx, par, drv)
 
 
-@njit(cache=True)
+@njit
 def last_stage(w, h6, geo, ptr, t, lf):
     """:func:`acceleration` of stage 3 (at t), then :func:`finish`: the end state in ``w[X]``."""
     acceleration(w, geo, ptr, t, lf)
@@ -356,12 +367,12 @@ CTX_W, CTX_IDX, CTX_PAR, CTX_DRV, CTX_GEO, CTX_LF, CTX_NQ, CTX_N = range(7, 15)
 CTX_SIZE = 15
 
 
-@njit(cache=True)
+@njit
 def _plant_arrays(ctx):
     """Return (w, idx, par, drv, geo, lf) of the plant whose :func:`context` ``ctx`` is."""
     nq, n = ctx[CTX_NQ], ctx[CTX_N]
     w = carray(_at(ctx[CTX_W]), (WORK_ROWS, 2 * nq))
-    idx = carray(_at_int(ctx[CTX_IDX]), (n, 3))
+    idx = carray(_at_int(ctx[CTX_IDX]), (n, 2))
     par = carray(_at(ctx[CTX_PAR]), (n, NPAR))
     drv = carray(_at(ctx[CTX_DRV]), (n, 4))
     geo = carray(_at(ctx[CTX_GEO]), (SUPPORT + nq,))
@@ -369,21 +380,21 @@ def _plant_arrays(ctx):
     return w, idx, par, drv, geo, lf
 
 
-@njit(cache=True)
+@njit
 def first_stage_at(ctx):
     """:func:`stage` 0 of the plant of ``ctx``: the forces at the step's start state."""
     w, idx, par, drv, geo, lf = _plant_arrays(ctx)
     return stage(w, 0, 0.0, w[ACC], w.shape[1] // 2, idx, par, drv)
 
 
-@njit(cache=True)
+@njit
 def next_stage_at(ctx, s, c, t):
     """:func:`next_stage` of the plant of ``ctx``."""
     w, idx, par, drv, geo, lf = _plant_arrays(ctx)
     return next_stage(w, s, c, idx, par, drv, geo, ctx, t, lf)
 
 
-@njit(cache=True)
+@njit
 def last_stage_at(ctx, h6, t):
     """:func:`last_stage` of the plant of ``ctx``."""
     w, idx, par, drv, geo, lf = _plant_arrays(ctx)
@@ -403,7 +414,7 @@ def context(w, idx, par, drv, geo, lf, ptr) -> np.ndarray:
     nq = w.shape[1] // 2
     n = idx.shape[0]
     expect = (
-        (w, np.float64, (WORK_ROWS, 2 * nq)), (idx, np.int64, (n, 3)),
+        (w, np.float64, (WORK_ROWS, 2 * nq)), (idx, np.int64, (n, 2)),
         (par, np.float64, (n, NPAR)), (drv, np.float64, (n, 4)),
         (geo, np.float64, (SUPPORT + nq,)), (lf, np.float64, (nq + 1, max(nq, PEE + 3))),
         (ptr, np.int64, (7,)),
@@ -426,26 +437,27 @@ def work_array(nq: int) -> np.ndarray:
     return np.zeros((WORK_ROWS, 2 * nq))
 
 
-def pack(mods: list, frictions: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pack(links: list, rotors: list, drives: list, frictions: list) -> tuple:
     """
     Return (idx, par, drv) of the plant's modules (the layout above).
 
-    ``mods``: the plant's (link index, rotor index, TrueDrive, gamma, 1/gamma, friction
-    function, kinematic-error amplitude, phase) per module; ``frictions``: their FrictionParams.
+    ``links``, ``rotors``: each module's link and rotor coordinate; ``drives``: their
+    HarmonicDriveParams (the true drives, ripple included); ``frictions``: their FrictionParams.
+    The drive states start at tau = 0, torsion 0 (the warm start of a new drive).
     """
-    n = len(mods)
-    idx = np.zeros((n, 3), dtype=np.int64)
+    n = len(links)
+    idx = np.zeros((n, 2), dtype=np.int64)
     par = np.zeros((n, NPAR))
     drv = np.zeros((n, 4))
-    for i, ((li, ri, dr, gam, inv_gam, _, ka, kph), fr) in enumerate(zip(mods, frictions)):
-        form = (0 if fr.f_theta != 0.0 else 1) if fr.sign_velocity > 0.0 else 2
-        idx[i] = (li, ri, form)
+    for i, (li, ri, hd, fr) in enumerate(zip(links, rotors, drives, frictions)):
+        cf, k, cfk, c_w, inv_gam, wg, wg_slope, limit = _hd.drive_constants(hd)
+        idx[i] = (li, ri)
         par[i] = (
-            gam, inv_gam, ka, kph,
+            hd.gamma, inv_gam, hd.kinematic_error, hd.kinematic_error_phase,
             fr.b_f, fr.f_c, fr.f_s, fr.f_tau, fr.f_theta, fr.f_theta_cycles, fr.sign_velocity,
-            dr.cf, dr.k, dr.a, dr.wg, dr.wg_slope, dr.cfk, dr.limit,
+            cf, k, cfk, c_w, wg, wg_slope, limit,
         )
-        drv[i] = (dr.tau, dr.dtheta, dr.d1, dr.d2)
+        drv[i] = (0.0, 0.0, 1.0 / (1.0 / k + wg_slope), 0.0)
     return idx, par, drv
 
 

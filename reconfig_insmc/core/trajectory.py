@@ -10,7 +10,9 @@ The task fixes n equations in the n link angles q (docs/model.md, "Task"):
 :class:`ReferenceGenerator` solves them by Newton's method, warm-started from the previous
 sample, and returns y_r, dy_r/dt (from ``A dq = rhs``) and d2y_r/dt2 (``A d2q = rhs' - Jdot dq``).
 Every module's own reference is one row of that result; the generator itself is the task
-planner, not part of any module controller.
+planner, not part of any module controller. Its linear algebra is :mod:`linalg`'s, in a fixed
+order of operations (no BLAS or LAPACK), so the references are the same numbers on every
+machine.
 """
 
 from __future__ import annotations
@@ -20,53 +22,11 @@ import math
 import numpy as np
 import pinocchio as pin
 
-try:  # numpy.linalg's own kernels, without its per-call checks (the same LAPACK calls)
-    from numpy.linalg import _umath_linalg
-except ImportError:  # pragma: no cover - every numpy 2 has it
-    _umath_linalg = None
-
+from reconfig_insmc.core import linalg
 from reconfig_insmc.core.arm import build_arm_model
 from reconfig_insmc.core.config import ArmConfig
 
 WORLD = pin.LOCAL_WORLD_ALIGNED
-
-
-def _raise_singular(err, flag):
-    raise np.linalg.LinAlgError("Singular matrix")
-
-
-def _linalg_errstate():
-    """Return numpy.linalg's error state for solve/inv (a singular matrix raises LinAlgError)."""
-    return np.errstate(
-        call=_raise_singular, invalid="call", over="ignore", divide="ignore", under="ignore"
-    )
-
-
-class _Linalg:
-    """
-    np.linalg.solve, det and inv of a real square matrix: the gufuncs they call, directly.
-
-    The same LAPACK routines with the same arguments, so the very numbers; within
-    :func:`_linalg_errstate`, a singular matrix raises LinAlgError as np.linalg.solve does.
-    """
-
-    if _umath_linalg is not None:
-
-        @staticmethod
-        def solve(a, b):
-            return _umath_linalg.solve1(a, b, signature="dd->d")
-
-        @staticmethod
-        def det(a):
-            return _umath_linalg.det(a, signature="d->d")
-
-        @staticmethod
-        def inv(a):
-            return _umath_linalg.inv(a, signature="d->d")
-
-    else:  # pragma: no cover
-        solve, det, inv = (staticmethod(f) for f in (np.linalg.solve, np.linalg.det,
-                                                     np.linalg.inv))
 
 
 def frame_translation_view(model: pin.Model, data: pin.Data, frame: int):
@@ -113,6 +73,8 @@ class ReferenceGenerator:
         self.q = np.asarray(cfg.task.ik_guess, dtype=float).copy()
         self._A = np.zeros((self.n, self.n))
         self._A[2:] = self.W
+        self._rows = self.rows.tolist()  # the task's rows as floats (linalg's products)
+        self._W_rows = self.W.tolist()
         self._zeros = np.zeros(self.n)
         self._r_list = self.r.tolist()
         self._zero_list = [0.0] * len(self.r)
@@ -139,17 +101,19 @@ class ReferenceGenerator:
 
     def _task_of(self, q: np.ndarray) -> np.ndarray:
         """Return the task's functions [n . p, u . p, w . q...] at q (its kinematics done)."""
-        F = np.empty(self.n)
-        F[:2] = self.rows @ self._ee_in_data()
-        if len(self.r):
-            F[2:] = self.W @ q
-        return F
+        p = self._ee_in_data().tolist()
+        F = [linalg.dot(row, p) for row in self._rows]
+        if self._W_rows:
+            ql = q.tolist()
+            F += [linalg.dot(w, ql) for w in self._W_rows]
+        return np.array(F)
 
     def _residual(self, q: np.ndarray, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Task residual F(q) (m, rad) and task Jacobian A(q)."""
         J = pin.computeFrameJacobian(self.model, self.data, q, self.arm.ee_frame, WORLD)[:3]
-        A = self._A
-        A[:2] = self.rows @ J
+        A, Jt = self._A, J.T
+        for i, row in enumerate(self._rows):  # A[:2] = rows @ J, without BLAS
+            A[i] = linalg.rows_dot(Jt, row)
         return self._task_of(q) - val, A
 
     def position_residual(self, q: np.ndarray, val: np.ndarray) -> np.ndarray:
@@ -164,29 +128,27 @@ class ReferenceGenerator:
 
     def solve_position(self, t: float) -> np.ndarray:
         """Link angles (rad) meeting the task at time t (Newton from the last solution)."""
-        with _linalg_errstate():
-            return self._solve(t, self.task_values(t))[0]
+        return self._solve(t, self.task_values(t))[0]
 
     def _solve(self, t: float, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
         Newton's method on the task at time t; (q, task Jacobian A at q).
 
-        Called within :func:`_linalg_errstate` (entering one costs about 3 us, so a solve
-        enters it once, not once per iteration).
+        Each step solves ``A dq = F`` by :func:`linalg.solve` (no LAPACK, the same numbers on
+        every machine). A non-finite residual, or a singular A, is an :class:`IKError`.
         """
         q = self._predict(t)
-        solve = _Linalg.solve
         for _ in range(self.max_iter):
-            try:  # the error state raises on an invalid operation anywhere in the iteration
-                F, A = self._residual(q, val)
-                if max(map(abs, F.tolist())) < self.tol:
-                    break
-                q = q - solve(A, F)
-            except np.linalg.LinAlgError:
-                raise IKError(
-                    f"singular task Jacobian (or a non-finite Newton step) at t = {t:.4f} s, "
-                    f"q = {q}"
-                ) from None
+            F, A = self._residual(q, val)
+            Fl = F.tolist()
+            if not math.isfinite(sum(Fl)):
+                raise IKError(f"non-finite task residual at t = {t:.4f} s, q = {q}")
+            if max(map(abs, Fl)) < self.tol:
+                break
+            try:
+                q = q - np.array(linalg.solve(A.tolist(), Fl))
+            except linalg.SingularMatrixError:
+                raise IKError(f"singular task Jacobian at t = {t:.4f} s, q = {q}") from None
         else:
             raise IKError(
                 f"inverse kinematics did not converge at t = {t:.4f} s "
@@ -208,27 +170,29 @@ class ReferenceGenerator:
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(y_r, dy_r, d2y_r) of all modules at time t (s)."""
         val, rate, acc = self.targets(t)
-        with _linalg_errstate():
-            q, A = self._solve(t, val)  # A: the task Jacobian of the last Newton iterate, at q
-            # a singular task matrix means the path crosses a singularity of the arm
-            scale = math.prod(math.sqrt(sum(a * a for a in row)) for row in A.tolist())
-            try:
-                det = abs(float(_Linalg.det(A)))
-            except np.linalg.LinAlgError:  # a non-finite A, under the error state
-                det = math.nan
-            if not det > 1e-8 * scale:
-                raise IKError(
-                    f"task Jacobian is near-singular at t = {t:.4f} s "
-                    f"(|det| / row norms = {det / scale:.3g})"
-                )
-            Ainv = _Linalg.inv(A)
-        dq = Ainv @ rate
+        q, A = self._solve(t, val)  # A: the task Jacobian of the last Newton iterate, at q
+        # a singular task matrix means the path crosses a singularity of the arm
+        rows = A.tolist()
+        scale = math.prod(math.sqrt(sum(a * a for a in row)) for row in rows)
+        try:
+            factor = linalg.lu_factor(rows)
+            det = abs(linalg.lu_det(factor))
+        except linalg.SingularMatrixError:  # a zero or non-finite pivot
+            factor, det = None, math.nan
+        if not det > 1e-8 * scale:
+            raise IKError(
+                f"task Jacobian is near-singular at t = {t:.4f} s "
+                f"(|det| / row norms = {det / scale:.3g})"
+            )
+        dq = np.array(linalg.lu_solve(factor, rate.tolist()))
         pin.forwardKinematics(self.model, self.data, q, dq, self._zeros)
         drift = pin.getFrameClassicalAcceleration(
             self.model, self.data, self.arm.ee_frame, WORLD
-        ).linear
-        acc[:2] -= self.rows @ drift
-        ddq = Ainv @ acc
+        ).linear.tolist()
+        accl = acc.tolist()
+        for i, row in enumerate(self._rows):
+            accl[i] -= linalg.dot(row, drift)
+        ddq = np.array(linalg.lu_solve(factor, accl))
         self._last = (t, q, dq, ddq)
         return q, dq, ddq
 
@@ -281,12 +245,13 @@ class KnotReference:
     The generator's references at t_k = k h, solved exactly every ``knot_steps`` steps.
 
     Between two knots the samples are the quintic Hermite interpolant of the knots' (y_r,
-    dy_r, d2y_r), evaluated as three small matrix products, instead of a Newton solve each:
-    the IK is the costliest part of a step otherwise. Each interval is checked: the task
-    residual |F(y_r) - [d, s_d, r]| of its middle sample must be below ``check_tol`` (m, rad),
-    and an interval that fails (a fast task, or a kink such as the end of a ramp inside it)
-    is solved exactly at every sample instead. ``knot_steps = 1`` solves every sample.
-    The interpolation error is measured in docs/model.md ("Task").
+    dy_r, d2y_r), evaluated as a small matrix product (:func:`linalg.combine`, in a fixed
+    order), instead of a Newton solve each: the IK is the costliest part of a step otherwise.
+    Each interval is checked: the task residual |F(y_r) - [d, s_d, r]| of its middle sample
+    must be below ``check_tol`` (m, rad), and an interval that fails (a fast task, or a kink
+    such as the end of a ramp inside it) is solved exactly at every sample instead.
+    ``knot_steps = 1`` solves every sample. The interpolation error is measured in
+    docs/model.md ("Task").
     """
 
     def __init__(self, generator: ReferenceGenerator, h: float, knot_steps: int,
@@ -322,7 +287,7 @@ class KnotReference:
         y1, d1, a1 = gen((k0 + m) * h)
         T = self.T
         coef = np.stack([y0, T * d0, (T * T) * a0, y1, T * d1, (T * T) * a1])
-        out = self._basis @ coef
+        out = linalg.combine(self._basis, coef)
         Y, D, A = out[:m], out[m:2 * m], out[2 * m:]
         Y[0], D[0], A[0] = y0, d0, a0  # the knot itself, exactly
         mid = m // 2

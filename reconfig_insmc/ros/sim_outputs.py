@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from reconfig_insmc.core import interfaces
+from reconfig_insmc.core import interfaces, linalg
 from reconfig_insmc.core.plant import PlantEvent
 from reconfig_insmc.ros import cdr
 from reconfig_insmc.ros import common as rc
@@ -173,7 +173,7 @@ class Outputs:
         out = [float(c) for p in pts for c in p]
         out += out[: 3 * (len(pts) - 1)]
         out += [float(c) for c in pts[-1]] + [float(c) for c in ref]
-        out += [float(c) for c in n * d + ref - n * (n @ ref)]
+        out += [float(c) for c in n * d + ref - n * linalg.dot(n.tolist(), ref.tolist())]
         out += list(_quat_x_to(n))
         return out
 
@@ -225,11 +225,10 @@ def _marker(stamp, mid: int, mtype: int, scale, color) -> Marker:
 
 def _quat_x_to(n: np.ndarray) -> tuple[float, float, float, float]:
     """Return the quaternion (x, y, z, w) that rotates the x axis onto the unit vector n."""
-    x = np.array([1.0, 0.0, 0.0])
-    c = float(x @ n)
+    n0, n1, n2 = (float(v) for v in n)
+    c = n0  # x . n
     if c < -1 + 1e-12:
         return (0.0, 0.0, 1.0, 0.0)
-    axis = np.cross(x, n)
-    q = np.array([axis[0], axis[1], axis[2], 1.0 + c])
-    q /= np.linalg.norm(q)
-    return tuple(float(v) for v in q)  # type: ignore[return-value]
+    q = [0.0, -n2, n1, 1.0 + c]  # (x cross n, 1 + x . n), normalized
+    s = linalg.norm(q)
+    return tuple(v / s for v in q)  # type: ignore[return-value]
