@@ -115,7 +115,7 @@ def test_a_placement_that_is_a_copy_is_not_taken_for_a_view():
 
 def test_the_fixed_order_linear_algebra_solves_inverts_and_factors():
     """
-    Check linalg's solve, inverse and determinant against closed forms and their defining identities.
+    Check linalg's solve, inverse and determinant: closed forms and their defining identities.
 
     A x = b to round-off, A A^-1 = I, det of a product of a permutation, a unit lower and an
     upper triangular factor (their known determinants), and Cramer's rule for 2 x 2.

@@ -120,7 +120,7 @@ for _fn in _CALLEES:  # callable from compiled code, and still the plain functio
 
 
 def njit(*args, **kwargs):
-    """Compile with ``numba.njit(cache=True)``, the cache in :data:`CACHE` (both forms)."""
+    """Compile a function with numba (``cache=True``), the cache in :data:`CACHE`."""
     def deco(fn):
         with _caching_in(CACHE):
             return numba.njit(cache=True, **kwargs)(fn)
