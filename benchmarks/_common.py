@@ -1,13 +1,25 @@
 """
-Shared pieces of the benchmarks: environment, timing helpers, the generated 6-module arm.
+Shared pieces of the benchmarks: environment, formatting, the generated 6-module arm, floors.
 
 Not a test module: nothing here asserts a speed. The scripts print numbers measured side by
 side in one invocation, because absolute speeds on these (shared, 2-core) machines are noisy.
+
+Run as a script, this file is the plant_simulator node (or, given a plan file, ``arm_host``)
+with the benchmark-only patches named in ``BENCH_WHATIF`` (:data:`PATCHES`): what a run costs
+without its plant, its outputs or its ``/clock``. :func:`run_patched` starts it for a floor
+of ``bench_ros.py``::
+
+    BENCH_WHATIF=free_plant,no_outputs python benchmarks/_common.py --ros-args ...
+    BENCH_WHATIF=free_plant,no_outputs python benchmarks/_common.py PLAN.json
+
+The recordings of patched runs are not valid results.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -102,3 +114,180 @@ def fmt(v, spec: str = ".3g", none: str = "n/a") -> str:
         return format(v, spec)
     except (TypeError, ValueError):
         return str(v)
+
+
+# --------------------------------------------------------------------------- floors
+#: the patches of the simulator, for ``BENCH_WHATIF`` (comma-separated):
+#:
+#: * ``free_plant``: ``SimulationCore.observe``/``apply`` return the first step's measurements,
+#:   references and row (with the time updated) instead of solving the IK and integrating the
+#:   plant: the step loop then costs only the messaging. The modules see a frozen arm, which is
+#:   fine for timing and nothing else.
+#: * ``no_outputs``: ``publish_outputs`` publishes nothing (no /joint_states,
+#:   /constraint_force, /end_effector/*, /arm_markers, periodic /diagnostics).
+#: * ``no_clock``: no /clock message per step (and none announced to the recorder).
+PATCHES = ("free_plant", "no_outputs", "no_clock")
+#: a floor: the run with the plant, the outputs and the clock off (and no recorder)
+FLOOR = ",".join(PATCHES)
+
+
+def run_patched(
+    config: str,
+    controller: str,
+    duration: float,
+    mode: str,
+    out: Path,
+    patches: str = FLOOR,
+    recorder: bool = False,
+    processes: str = "one",
+    startup_timeout: float = 60.0,
+) -> dict:
+    """
+    Run the nodes of ``reconfig-insmc run`` with the simulator patched; its exit code and log.
+
+    The plan is the runner's (``launch_plan.arm_plan``, without the recorder unless
+    ``recorder``). ``processes`` ``one``: every node in one ``arm_host`` process, started as
+    this file with the plan; ``per-node``: one process per node, the simulator started as this
+    file. ``patches``: the value of ``BENCH_WHATIF`` (:data:`PATCHES`; empty: none).
+    """
+    # imported here: the patched node process imports this file too, before ROS is set up
+    from reconfig_insmc.core.config import load_arm_config
+    from reconfig_insmc.launch_plan import arm_plan, host_plan, write_params_file
+    from reconfig_insmc.runner import DomainLease, Supervisor, ros_environment
+
+    cfg = load_arm_config(config).with_duration(duration)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("run.mcap", "metadata.yaml"):
+        (out / stale).unlink(missing_ok=True)
+    specs = arm_plan(
+        cfg, controller, mode, duration, record=recorder, output=out,
+        startup_timeout_s=startup_timeout,
+    )
+    for spec in specs:
+        write_params_file(spec)
+    env = {"BENCH_WHATIF": patches}
+    this = str(Path(__file__).resolve())
+    with DomainLease() as lease:
+        sup = Supervisor(ros_environment(lease.domain_id), out / "logs")
+        try:
+            if processes == "one":
+                plan = out / "host_plan.json"
+                plan.write_text(json.dumps(host_plan(specs), indent=1) + "\n")
+                sim = sup.start(
+                    "arm_host", "simulator", "arm_host", [], target=[this, str(plan)],
+                    extra_env=env,
+                )
+            else:
+                sim = None
+                for spec in specs:
+                    patched = spec.role == "simulator"
+                    proc = sup.start(
+                        spec.label, spec.role, spec.executable, spec.ros_args(),
+                        target=[this] if patched else None, extra_env=env if patched else None,
+                    )
+                    if patched:
+                        sim = proc
+            code = sim.popen.wait(timeout=startup_timeout + 100 * duration + 60)
+        finally:
+            sup.stop_all()  # the modules (and anything left), by PID
+    return {"exit": code, "log": str(sim.log)}
+
+
+def finished_line(log: str, failed: str) -> dict:
+    """
+    Return a run's steps/s and its text, from the simulator's "finished" line in its log.
+
+    ``failed``: what the text says when the log holds no such line.
+    """
+    m = re.search(r"finished (\d+) steps at (\d+) steps/s(.*)", log)
+    if not m:
+        return {"text": f"no result ({failed})"}
+    sps = float(m.group(2))
+    rest = m.group(3).strip()
+    return {"steps_per_s": sps, "text": f"{sps:.0f} steps/s" + (f" {rest}" if rest else "")}
+
+
+def _free_plant() -> None:
+    from reconfig_insmc.core.simulation import SimulationCore
+
+    observe, apply = SimulationCore.observe, SimulationCore.apply
+
+    def fake_observe(self, k):
+        if not hasattr(self, "_bench_obs"):
+            self._bench_obs = observe(self, k)
+        t = self.time(k)
+        _, meas, refs = self._bench_obs
+        return t, meas, refs
+
+    def fake_apply(self, k, u, meas):
+        if not hasattr(self, "_bench_row"):
+            self._bench_row = apply(self, k, u, meas)
+        row = dict(self._bench_row)
+        row["t"] = self.time(k)
+        return row
+
+    SimulationCore.observe, SimulationCore.apply = fake_observe, fake_apply
+
+
+def _no_outputs() -> None:
+    from reconfig_insmc.ros import plant_simulator as ps
+
+    ps.PlantSimulator.publish_outputs = lambda self, k, k_ns, row, later=None: None
+
+
+def _no_clock() -> None:
+    from reconfig_insmc.core import interfaces
+    from reconfig_insmc.ros import plant_simulator as ps
+
+    run, count = ps.PlantSimulator.run, ps.PlantSimulator.count
+
+    class _Muted:
+        """The real publisher (matching, acks, ...), except that publish() sends nothing."""
+
+        def __init__(self, real):
+            self._real = real
+
+        def publish(self, msg):
+            pass
+
+        def __getattr__(self, name):
+            return getattr(self._real, name)
+
+    def patched_run(self):  # after start-up: the clock publisher has matched
+        self.pub_clock = _Muted(self.pub_clock)
+        return run(self)
+
+    def patched_count(self, topic, n=1):
+        if topic != interfaces.CLOCK:
+            count(self, topic, n)
+
+    ps.PlantSimulator.run, ps.PlantSimulator.count = patched_run, patched_count
+
+
+def patched_node_main(argv: list[str]) -> int:
+    """Patch the simulator as ``BENCH_WHATIF`` says, then run it (``PLAN.json``: arm_host)."""
+    wanted = {p.strip() for p in os.environ.get("BENCH_WHATIF", "").split(",") if p.strip()}
+    unknown = wanted - set(PATCHES)
+    if unknown:
+        print(
+            f"error: BENCH_WHATIF: unknown patch(es) {', '.join(sorted(unknown))}; known: "
+            f"{', '.join(PATCHES)}",
+            file=sys.stderr,
+        )
+        return 2
+    for name in PATCHES:
+        if name in wanted:
+            globals()[f"_{name}"]()
+    if wanted:
+        print(f"patched simulator: {', '.join(sorted(wanted))}", flush=True)
+    if argv and argv[0].endswith(".json"):
+        from reconfig_insmc.ros import arm_host
+
+        return arm_host.main(argv)
+    from reconfig_insmc.ros import plant_simulator as ps
+
+    return ps.main()
+
+
+if __name__ == "__main__":
+    sys.exit(patched_node_main(sys.argv[1:]))

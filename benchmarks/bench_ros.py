@@ -20,7 +20,7 @@ One after the other (never concurrently, so they do not disturb each other):
 * the recorder: the messages each ROS run's ``/run_status`` announces against those in its
   recording (0 lost in every row);
 * for each ROS row that misses its target, in either column, its floor: the same run with the
-  plant, the output topics and the recorder switched off (``benchmarks/_whatif_simulator.py``);
+  plant, the output topics and the recorder switched off (``benchmarks/_common.py``);
   for a row of the one-process column also the same run without its recorder alone.
 
 Nothing here is a test: the numbers depend on the machine and on its load (printed).
@@ -41,7 +41,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import fmt, ros_env_defaults  # noqa: E402
+from _common import FLOOR, finished_line, fmt, ros_env_defaults, run_patched  # noqa: E402
 from reconfig_insmc.ros.sim_stepping import StealMeter  # noqa: E402
 
 #: the targets of the table (issue 10): key -> (label, comparison, target, unit)
@@ -314,23 +314,18 @@ def _clean(v):
 
 def floor(config: str, controller: str, duration: float, mode: str, out: Path) -> dict:
     """
-    Run the floor of a row: the same run with the plant, the outputs and the recorder off.
+    Run the floor of a row of the per-node column: the plant, the outputs and the recorder off.
 
-    The simulator is patched (benchmarks/_whatif_simulator.py: free_plant, no_outputs,
-    no_clock) and no recorder runs; what is left is the messaging of the step itself.
+    The simulator is patched (``_common.PATCHES``: free_plant, no_outputs, no_clock) and no
+    recorder runs; what is left is the messaging of the step itself.
     """
-    from profile_lockstep import run_profiled
-
-    res = run_profiled(
-        config, controller, duration, mode, out, "none",
-        whatif="free_plant,no_outputs,no_clock", recorder=False,
-    )
-    return _finished(res.get("simulator_log"), f"simulator exit {res.get('simulator_exit')}")
+    res = run_patched(config, controller, duration, mode, out, processes="per-node")
+    return finished_line(Path(res["log"]).read_text(), f"simulator exit {res['exit']}")
 
 
 def floor_one(
     config: str, controller: str, duration: float, mode: str, out: Path,
-    whatif: str = "free_plant,no_outputs,no_clock", recorder: bool = False,
+    whatif: str = FLOOR, recorder: bool = False,
 ) -> dict:
     """
     Run the floor of a row of the one-process column: ``arm_host`` with the patches.
@@ -338,27 +333,8 @@ def floor_one(
     The default switches the plant, the outputs and the recorder off, as :func:`floor` does;
     ``whatif=""`` with ``recorder=False`` is the run without its recorder alone.
     """
-    from profile_lockstep import run_host_whatif
-
-    res = run_host_whatif(config, controller, duration, mode, out, whatif, recorder)
-    return _finished(res.get("log"), f"arm_host exit {res.get('exit')}")
-
-
-def _finished(log_path: str | None, failed: str) -> dict:
-    """
-    Return a floor's steps/s and its text, from the simulator's "finished" line in its log.
-
-    ``failed``: what the text says when the log holds no such line.
-    """
-    import re
-
-    log = Path(log_path).read_text() if log_path else ""
-    m = re.search(r"finished (\d+) steps at (\d+) steps/s(.*)", log)
-    if not m:
-        return {"text": f"no result ({failed})"}
-    sps = float(m.group(2))
-    rest = m.group(3).strip()
-    return {"steps_per_s": sps, "text": f"{sps:.0f} steps/s" + (f" {rest}" if rest else "")}
+    res = run_patched(config, controller, duration, mode, out, whatif, recorder, "one")
+    return finished_line(Path(res["log"]).read_text(), f"arm_host exit {res['exit']}")
 
 
 def inprocess_rows(duration: float, mc_samples: int) -> dict:
