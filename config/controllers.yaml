@@ -1,7 +1,7 @@
 # Controller gains, shared by every module unless `module_types` below (per module type) or an
 # arm configuration (per module, modules[i].controller) overrides them.
 # Units: s-channel quantities are link-side rad/s and rad/s^2; torques are motor-side N m.
-# Every value follows a rule stated in docs/parameters.md, section 6 "Controller gains"; the
+# Every value follows a rule stated in docs/parameters.md, section 5 "Controller gains"; the
 # same rules hold for A, B and C3 (none is tuned on one configuration).
 insmc:
   k1: 60.0            # 1/s, first-block proportional gain (eq. 17)
