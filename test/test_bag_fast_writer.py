@@ -4,22 +4,30 @@ The recorder's MCAP writer (reconfig_insmc.bag.fast_writer) against mcap's own W
 The fast path must write the very bytes of ``mcap.writer.Writer`` for the same calls: chunks
 finished by size and by flush, messages out of time order, several channels, metadata and an
 attachment between messages, each compression. The recorder's chunk fill is checked against
-the records written.
+the records written. The private state of ``mcap.writer.Writer`` that the fast path reads is
+checked on mcap's own Writer, so a change of mcap that moves it fails here by name.
 """
 
 from __future__ import annotations
 
+from importlib.metadata import version
 import io
+from pathlib import Path
 import random
+import re
 
 import pytest
 
 pytest.importorskip("mcap")
 
 from mcap.reader import make_reader  # noqa: E402
-from mcap.writer import CompressionType, Writer  # noqa: E402
+from mcap.records import MessageIndex, Statistics  # noqa: E402
+from mcap.writer import ChunkBuilder, CompressionType, Writer  # noqa: E402
 
-from reconfig_insmc.bag.fast_writer import FastWriter  # noqa: E402
+# the implementation itself, not the package's public face: this file tests its fast path
+from reconfig_insmc.bag.fast_writer import FastWriter, PRIVATE_STATE  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _write(cls, seed: int, chunk_size: int, compression, **kwargs) -> bytes:
@@ -71,3 +79,44 @@ def test_the_fast_path_is_on_with_the_pinned_mcap():
     assert _write(FastWriter, 3, 1024, CompressionType.NONE, use_chunking=False) == _write(
         Writer, 3, 1024, CompressionType.NONE, use_chunking=False
     )
+
+
+def test_the_private_state_the_fast_path_reads_is_as_it_assumes():
+    """
+    The private attributes of mcap's Writer that FastWriter reads behave as it assumes.
+
+    Checked on ``Writer`` itself (not the subclass) after its own ``add_message`` and chunk
+    finish: the statistics, the open chunk's builder, its records and index, the chunk size.
+    """
+    installed = version("mcap")
+    pinned = re.search(r"^mcap==(\S+)$", (ROOT / "constraints.txt").read_text(), re.M)[1]
+    where = (
+        f"mcap {installed} is installed; reconfig_insmc/bag/fast_writer.py reads the private "
+        f"state of mcap {pinned} (the version constraints.txt pins): re-check it"
+    )
+    w = Writer(io.BytesIO(), chunk_size=4096, compression=CompressionType.NONE)
+    missing = [name for name in PRIVATE_STATE if not hasattr(w, name)]
+    assert not missing, f"{where}: mcap.writer.Writer has no {missing}"
+    w.start(profile="ros2", library="test")
+    cid = w.register_channel("/a", "cdr", w.register_schema("pkg/msg/T", "ros2msg", b""))
+    stats, chunk = w._Writer__statistics, w._Writer__chunk_builder
+    assert isinstance(stats, Statistics) and isinstance(chunk, ChunkBuilder), where
+    assert w._Writer__chunk_size == 4096, where
+    records = chunk.record_writer
+    before = records.count
+    w.add_message(cid, 7_000, b"abc", 8_000, 3)
+    w.add_message(cid, 5_000, b"de", 9_000, 4)
+    message_bytes = 9 + 2 + 4 + 8 + 8  # opcode, length, channel, sequence, log and publish time
+    assert records.count - before == 2 * message_bytes + 5, where
+    got = (stats.message_count, stats.message_start_time, stats.message_end_time)
+    assert got == (2, 5_000, 7_000) and stats.channel_message_counts[cid] == 2, where
+    got = (chunk.num_messages, chunk.message_start_time, chunk.message_end_time)
+    assert got == (2, 5_000, 7_000), where
+    index = chunk.message_indices[cid]
+    assert isinstance(index, MessageIndex), where
+    assert index.records == [(7_000, before), (5_000, before + message_bytes + 3)], where
+    w._Writer__finalize_chunk()
+    assert stats.chunk_count == 1, where
+    # the open chunk is reset in place: FastWriter keeps the builder and its record writer
+    assert w._Writer__chunk_builder is chunk and chunk.record_writer is records, where
+    assert chunk.num_messages == 0 and records.count == 0 and not chunk.message_indices, where

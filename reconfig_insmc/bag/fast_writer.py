@@ -4,15 +4,23 @@
 ``mcap.writer.Writer.add_message`` builds a ``Message`` record object and writes its five
 fields and its length with seven calls into a record builder; a chunk's message index is
 written with two calls per message when the chunk is finished. At 1 kHz with 12 messages a
-step that was the recorder's largest cost in one process (docs/benchmarks.md, finding 14).
-:class:`FastWriter` appends a message record with one precompiled struct and writes each
-message index with one pack. Everything else (chunks, compression, statistics, summary,
-footer) is ``mcap``'s own code.
+step that was the recorder's largest cost in one process (docs/benchmarks.md, "The
+recorder's writes"). :class:`FastWriter` appends a message record with one precompiled struct
+and writes each message index with one pack: the median write of a 10 s realtime recording's
+messages went from 5.8-6.2 us to 1.6-2.9 us (measured there). Everything else (chunks,
+compression, statistics, summary, footer) is ``mcap``'s own code.
 
-The subclass reads ``Writer``'s private state (its name-mangled statistics, chunk builder and
-chunk size, as of mcap 1.6.0, the pinned version). Where a later ``mcap`` lacks one of them,
-:class:`FastWriter` says so (``fast`` is False) and writes through ``Writer.add_message``.
-``test/test_bag_fast_writer.py`` checks that both write the same bytes.
+Why it reads ``Writer``'s private state: ``mcap``'s public API has no faster way in. A message
+reaches a chunk only through ``Writer.add_message`` (the per-record object and calls above),
+and the writer builds its ``ChunkBuilder`` and ``Statistics`` itself, with no hook to pass our
+own or to append a record that is already packed. So the subclass reads the name-mangled
+attributes :data:`PRIVATE_STATE` of ``mcap`` 1.6.0, the version pinned in requirements.txt and
+constraints.txt, and updates the statistics and the chunk exactly as ``Writer.add_message`` and
+``ChunkBuilder.add_message`` do. Where an ``mcap`` lacks one of them, :class:`FastWriter` says
+so (``fast`` is False) and writes through ``Writer.add_message``.
+``test/test_bag_fast_writer.py`` checks that both write the same bytes, and that those private
+attributes exist and behave as assumed (its failure names the installed and the pinned
+``mcap`` version): re-check this file before changing the pin.
 """
 
 from __future__ import annotations
@@ -24,7 +32,15 @@ from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import Writer
 
-__all__ = ["FastWriter"]
+__all__ = ["FastWriter", "PRIVATE_STATE"]
+
+#: the private attributes of ``mcap.writer.Writer`` (mcap 1.6.0) that the fast path reads
+PRIVATE_STATE = (
+    "_Writer__statistics",  # Statistics: message counts and times
+    "_Writer__chunk_builder",  # ChunkBuilder of the open chunk (None without chunking)
+    "_Writer__chunk_size",  # bytes of records at which a chunk is finished
+    "_Writer__finalize_chunk",  # writes and resets the open chunk
+)
 
 #: a Message record's opcode, record length, channel id, sequence, log time, publish time
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
@@ -48,10 +64,10 @@ class FastWriter(Writer):
     def __init__(self, *args, **kwargs):
         """Make the writer (``Writer``'s arguments); ``fast`` says whether the fast path is on."""
         super().__init__(*args, **kwargs)
-        self.fast = all(
-            hasattr(self, name)
-            for name in ("_Writer__statistics", "_Writer__chunk_builder", "_Writer__chunk_size")
-        ) and self._Writer__chunk_builder is not None
+        self.fast = (
+            all(hasattr(self, name) for name in PRIVATE_STATE)
+            and self._Writer__chunk_builder is not None
+        )
         if self.fast:
             self._stats = self._Writer__statistics
             self._chunk = self._Writer__chunk_builder
