@@ -92,7 +92,7 @@ def ros_run(
     """
     from reconfig_insmc.core.config import load_arm_config
     from reconfig_insmc.analysis.recordings import run_status
-    from reconfig_insmc.bag.mcap_io import message_counts
+    from reconfig_insmc.bag import message_counts
     from reconfig_insmc.runner import run
 
     cfg = load_arm_config(config)

@@ -310,8 +310,8 @@ def cmd_urdf(args) -> int:
 def cmd_info(args) -> int:
     import json
 
-    from reconfig_insmc.bag.bag_tools import (
-        BagToolsError,
+    from reconfig_insmc.bag import (
+        McapIOError,
         format_info,
         format_recover,
         inspect_recording,
@@ -329,7 +329,7 @@ def cmd_info(args) -> int:
             )
             target = result["file"]
         info = inspect_recording(target)
-    except BagToolsError as exc:
+    except McapIOError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:  # e.g. no space left while recovering: not the user's input
         print(f"error: {args.file}: {exc}", file=sys.stderr)
@@ -352,11 +352,11 @@ def cmd_info(args) -> int:
 
 
 def cmd_recover(args) -> int:
-    from reconfig_insmc.bag.bag_tools import BagToolsError, format_recover, recover_recording
+    from reconfig_insmc.bag import McapIOError, format_recover, recover_recording
 
     try:
         result = recover_recording(args.file, args.out)
-    except BagToolsError as exc:
+    except McapIOError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:
         print(f"error: {args.file}: {exc}", file=sys.stderr)
@@ -426,11 +426,11 @@ def cmd_replay(args) -> int:
         if args.domain_id is None
         else _replay_number("--domain-id", args.domain_id, int, 0, True, 232)
     )
-    from reconfig_insmc.bag.replay import ReplayError, replay_topics
+    from reconfig_insmc.bag import McapIOError, replay_topics
 
     try:  # the recording and the topic names, before ROS starts
         replay_topics(path, args.topics)
-    except ReplayError as exc:
+    except McapIOError as exc:
         raise UserError(str(exc)) from None
     if domain is not None:
         os.environ["ROS_DOMAIN_ID"] = str(domain)

@@ -686,8 +686,7 @@ def _salvage(path: Path) -> None:
         return
     from mcap.reader import make_reader
 
-    from reconfig_insmc.bag.mcap_common import McapIOError, READ_ERRORS
-    from reconfig_insmc.bag.mcap_io import recover_mcap
+    from reconfig_insmc.bag import McapIOError, READ_ERRORS, recover_mcap
 
     try:
         with open(path, "rb") as f:

@@ -49,6 +49,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
+# the recorded messages are decoded the one way recordings are (reconfig_insmc.bag)
+from reconfig_insmc.bag import (
+    decode_message,
+    header_stamp_ns as _stamp_ns,
+    McapIOError,
+    READ_ERRORS,
+    read_run_meta,
+    resolve_input,
+)
 from reconfig_insmc.core.interfaces import (
     INTERFACE_VERSION,
     interface_version,
@@ -106,20 +115,11 @@ class Recording:
     first_pos: Dict[str, Dict[int, int]]  # module -> step -> file position of its first input
 
 
-def _stamp_ns(data: bytes) -> int:
-    """header.stamp of a serialized message whose first field is a std_msgs/Header."""
-    little = data[1] == 1
-    sec, nsec = struct.unpack_from("<iI" if little else ">iI", data, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 def load_recording(path) -> Recording:
     """Read what the check needs; VerifyInputError for anything but a usable run recording."""
     from mcap.reader import make_reader
 
     from reconfig_insmc.analysis.recordings import episodes as run_episodes
-    from reconfig_insmc.bag.mcap_common import McapIOError, READ_ERRORS, resolve_input
-    from reconfig_insmc.bag.run_meta import read_run_meta
 
     try:
         file = resolve_input(path)
@@ -139,17 +139,12 @@ def load_recording(path) -> Recording:
             f"{file}: run description lacks a positive control_period_s"
         ) from None
 
-    from diagnostic_msgs.msg import DiagnosticStatus
-    from rclpy.serialization import deserialize_message
-
     version = interface_version(meta)
     if version != INTERFACE_VERSION:
         raise VerifyInputError(
             f"{file}: recorded with interface version {version}; replay --verify checks "
             f"version {INTERFACE_VERSION} recordings only (info and plot read it)"
         )
-    from trajectory_msgs.msg import JointTrajectory
-
     state: Dict[str, Dict[int, bytes]] = {}
     reference: Dict[str, List[tuple]] = {}
     samples: Dict[str, set] = {}  # module -> the steps its recorded chunks have samples of
@@ -181,7 +176,7 @@ def load_recording(path) -> Recording:
                 topic, data = channel.topic, bytes(message.data)
                 if topic == MODULES_TOPIC:
                     try:
-                        s = deserialize_message(data, DiagnosticStatus)
+                        s = decode_message(data, "diagnostic_msgs/msg/DiagnosticStatus")
                     except Exception as exc:  # noqa: BLE001 - rclpy raises various types
                         raise VerifyInputError(
                             f"{file}: {MODULES_TOPIC}: undecodable announcement: {exc}"
@@ -203,7 +198,8 @@ def load_recording(path) -> Recording:
                     continue
                 _, module, kind = topic.split("/")
                 if kind == "reference":
-                    steps = _chunk_steps(file, topic, deserialize_message(data, JointTrajectory))
+                    chunk = decode_message(data, "trajectory_msgs/msg/JointTrajectory")
+                    steps = _chunk_steps(file, topic, chunk)
                     steps = [s // period_ns for s in steps if s % period_ns == 0]
                     reference.setdefault(module, []).append((min(steps, default=0), data))
                     samples.setdefault(module, set()).update(steps)
@@ -324,10 +320,7 @@ def _announcement_for(
 
 # --------------------------------------------------------------------------- comparison
 def _effort(data: bytes) -> List[float]:
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
-    return [float(x) for x in deserialize_message(data, JointState).effort]
+    return [float(x) for x in decode_message(data, "sensor_msgs/msg/JointState").effort]
 
 
 def _equal(a: List[float], b: List[float], tolerance: float) -> bool:

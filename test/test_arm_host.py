@@ -108,7 +108,7 @@ def test_one_process_realtime_takes_only_the_commands_made_by_the_deadline(tmp_p
     simulator drained its queue after the deadline counted as on time and were applied.
     """
     from reconfig_insmc.analysis.recordings import run_status
-    from reconfig_insmc.bag.reader import read_messages
+    from reconfig_insmc.bag import read_messages
 
     steps = 300
     plan = _write_plan(tmp_path, "a", "realtime", steps * 1e-3,
@@ -285,7 +285,7 @@ def test_interrupted_host_keeps_a_readable_recording(tmp_path):
     """SIGINT while stepping: exit 130, the recording complete up to there."""
     import signal
 
-    from reconfig_insmc.bag.mcap_io import message_counts
+    from reconfig_insmc.bag import message_counts
 
     plan = _write_plan(tmp_path, "a", "lockstep", 60.0, record=True, progress=True)
     env = ros_environment(system.free_domain())

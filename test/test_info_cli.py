@@ -1,9 +1,10 @@
 """
-``reconfig-insmc info``, ``recover`` and ``replay`` (reconfig_insmc.bag.bag_tools, cli, replay).
+``reconfig-insmc info``, ``recover`` and ``replay`` (reconfig_insmc.bag, cli).
 
-Recordings are made here with the project's writer (mcap_io.Rosbag2McapWriter) from known
-messages, so every count, QoS and message can be checked against what was written. Cut-short
-files come from truncating a complete file inside a chunk, and from SIGKILL of a writer process.
+Recordings are made here with the project's writer (reconfig_insmc.bag.Rosbag2McapWriter)
+from known messages, so every count, QoS and message can be checked against what was written.
+Cut-short files come from truncating a complete file inside a chunk, and from SIGKILL of a
+writer process.
 The two replay tests start ROS processes, each in its own ROS_DOMAIN_ID (200-209).
 """
 
@@ -38,9 +39,12 @@ from _run_data import PERIOD_NS, module_values, run_meta  # noqa: E402
 from reconfig_insmc import cli  # noqa: E402
 from reconfig_insmc.core import interfaces  # noqa: E402
 from reconfig_insmc.ros import common as ros_common  # noqa: E402
-from reconfig_insmc.bag.bag_tools import cut_short_line  # noqa: E402
-from reconfig_insmc.bag.mcap_io import Rosbag2McapWriter  # noqa: E402
-from reconfig_insmc.bag.run_meta import add_run_meta, RUN_META_RECORD  # noqa: E402
+from reconfig_insmc.bag import (  # noqa: E402
+    add_run_meta,
+    cut_short_line,
+    Rosbag2McapWriter,
+    RUN_META_RECORD,
+)
 
 STEPS = 200
 EVENT_STEP, WARN_STEP = 30, 40
@@ -493,8 +497,7 @@ _KILL_SCRIPT = r"""
 import json, sys
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from reconfig_insmc.bag.mcap_io import Rosbag2McapWriter
-from reconfig_insmc.bag.run_meta import add_run_meta
+from reconfig_insmc.bag import add_run_meta, Rosbag2McapWriter
 w = Rosbag2McapWriter(sys.argv[1], chunk_size=1 << 30)  # chunks end only on flush()
 add_run_meta(w, json.dumps({"config": "a", "controller": "smc"}))
 ch = w.add_topic("/joint1/state", "sensor_msgs/msg/JointState")

@@ -1,5 +1,5 @@
 """
-Tests of reconfig_insmc.bag.mcap_io: rosbag2-compatible MCAP recording, reading and recovery.
+Tests of reconfig_insmc.bag: rosbag2-compatible MCAP recording, reading and recovery.
 
 Needs AMENT_PREFIX_PATH pointing at the venv (the .msg files live in <venv>/share/<pkg>/msg).
 """
@@ -38,8 +38,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import ColorRGBA  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from reconfig_insmc.bag import mcap_io  # noqa: E402
-from reconfig_insmc.bag.mcap_io import (  # noqa: E402
+from reconfig_insmc import bag  # noqa: E402
+from reconfig_insmc.bag import (  # noqa: E402
     McapIOError,
     Rosbag2McapWriter,
     message_counts,
@@ -445,7 +445,7 @@ def test_schema_text(recorded, msg_type):
     schema = next(s for s in summary.schemas.values() if s.name == msg_type)
     text = schema.data.decode()
     assert text == _independent_definition(msg_type)
-    assert text == mcap_io.message_definition(msg_type)[1]
+    assert text == bag.message_definition(msg_type)[1]
     lines = text.split("\n")
     pkg, _, typ = msg_type.split("/")
     own = (
@@ -633,7 +633,7 @@ _KILL_SCRIPT = r"""
 import sys, time
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from reconfig_insmc.bag.mcap_io import Rosbag2McapWriter
+from reconfig_insmc.bag import Rosbag2McapWriter
 mode = sys.argv[2]
 # "flush": chunks end only on flush(); "auto": tiny chunks (256 B) end by size, no flush()
 w = Rosbag2McapWriter(sys.argv[1], chunk_size=(1 << 30) if mode == "flush" else 256)
@@ -776,7 +776,7 @@ def test_metadata_records_and_custom_data(tmp_path):
 
 
 def test_resolve_input_names_what_is_wrong(tmp_path):
-    from reconfig_insmc.bag.mcap_io import resolve_input, resolve_output
+    from reconfig_insmc.bag import resolve_input, resolve_output
 
     with pytest.raises(McapIOError, match="no such MCAP file"):
         resolve_input(tmp_path / "nope.mcap")

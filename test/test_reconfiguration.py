@@ -44,7 +44,7 @@ from test_ros_system import (  # noqa: E402
 from reconfig_insmc.core import interfaces  # noqa: E402
 from reconfig_insmc.core.config import load_arm_config  # noqa: E402
 from reconfig_insmc.analysis.recordings import arrays_from_mcap, episodes  # noqa: E402
-from reconfig_insmc.bag.mcap_io import read_messages  # noqa: E402
+from reconfig_insmc.bag import read_messages  # noqa: E402
 from reconfig_insmc.runner import (  # noqa: E402
     ScheduleError,
     module_changes,

@@ -37,8 +37,10 @@ from reconfig_insmc.core import interfaces  # noqa: E402
 from reconfig_insmc.ros import common as ros_common  # noqa: E402
 from reconfig_insmc.core.config import ramped_sine  # noqa: E402
 from reconfig_insmc.analysis.recordings import arrays_from_mcap, plot_mcap  # noqa: E402
-from reconfig_insmc.bag.run_meta import add_run_meta, RUN_META_KEY, RUN_META_RECORD  # noqa: E402
-from reconfig_insmc.bag.mcap_io import (  # noqa: E402
+from reconfig_insmc.bag import (  # noqa: E402
+    add_run_meta,
+    RUN_META_KEY,
+    RUN_META_RECORD,
     Rosbag2McapWriter,
     message_counts,
     read_messages,
@@ -136,7 +138,7 @@ def test_log_time_is_the_stamp_and_qos_is_the_offered_one(recording):
             for c in summary.channels.values()
         }
         records = {m.name: m.metadata for m in reader.iter_metadata()}
-        from reconfig_insmc.bag.mcap_io import message_class
+        from reconfig_insmc.bag import message_class
 
         seen = 0
         for schema, channel, message in reader.iter_messages(log_time_order=False):

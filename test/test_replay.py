@@ -1,5 +1,5 @@
 """
-Replay (reconfig_insmc.bag.replay, node mcap_player) of a recording made by mcap_recorder.
+Replay (reconfig_insmc.bag.Player, node mcap_player) of a recording made by mcap_recorder.
 
 A counting subscriber process receives the replay; each run has its own ROS_DOMAIN_ID (170-189).
 """
@@ -19,8 +19,12 @@ from mcap.reader import make_reader  # noqa: E402
 from _ros_procs import Proc, counter_cmd, player_cmd, record_run, ros_env  # noqa: E402
 from _run_data import MODULES  # noqa: E402
 from reconfig_insmc.core import interfaces  # noqa: E402
-from reconfig_insmc.bag.mcap_io import message_counts  # noqa: E402
-from reconfig_insmc.bag.replay import ReplayError, qos_from_offered, replay_topics  # noqa: E402
+from reconfig_insmc.bag import (  # noqa: E402
+    McapIOError,
+    message_counts,
+    qos_from_offered,
+    replay_topics,
+)
 
 pytestmark = pytest.mark.ros
 STEPS = 300
@@ -111,7 +115,7 @@ def test_replay_topics_and_qos_from_the_recording(bag):
     assert status.durability == DurabilityPolicy.TRANSIENT_LOCAL and status.depth == 1
     assert qos_from_offered("") is None
     assert list(replay_topics(bag, ["/joint1/command"])) == ["/joint1/command", interfaces.CLOCK]
-    with pytest.raises(ReplayError, match="not in the recording: /nope"):
+    with pytest.raises(McapIOError, match="not in the recording: /nope"):
         replay_topics(bag, ["/nope"])
 
 

@@ -14,7 +14,7 @@ import pytest
 from _ros_procs import TEST_DIR, Proc, module_cmd, recorder_cmd, ros_env
 from reconfig_insmc.core import interfaces
 from reconfig_insmc.core.config import load_arm_config
-from reconfig_insmc.bag.mcap_io import read_messages
+from reconfig_insmc.bag import read_messages
 from reconfig_insmc.runner import run_meta_for, write_module_params
 
 pytestmark = pytest.mark.ros
@@ -292,7 +292,7 @@ def test_stopping_the_runner_stops_every_node_and_keeps_the_recording(tmp_path, 
     import signal
     import subprocess
 
-    from reconfig_insmc.bag.mcap_io import message_counts
+    from reconfig_insmc.bag import message_counts
 
     out = tmp_path / "run"
     env = ros_env(domain_id)

@@ -26,7 +26,7 @@ from mcap.writer import Writer  # noqa: E402
 
 from _ros_procs import Proc, ros_env  # noqa: E402
 from reconfig_insmc.analysis.recordings import episodes  # noqa: E402
-from reconfig_insmc.bag.mcap_io import message_counts, read_messages  # noqa: E402
+from reconfig_insmc.bag import message_counts, read_messages  # noqa: E402
 
 pytestmark = pytest.mark.ros
 ENV_DOMAIN = 231  # the top-level processes' own ROS_DOMAIN_ID (the runner leases another)

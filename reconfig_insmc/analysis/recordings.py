@@ -15,19 +15,9 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-from mcap.reader import make_reader
 import numpy as np
 
-from reconfig_insmc.bag.mcap_common import (
-    MESSAGE_ENCODING,
-    PathLike,
-    READ_ERRORS,
-    resolve_input,
-    unreadable,
-)
-from reconfig_insmc.bag.msg_types import message_class
-from reconfig_insmc.bag.reader import read_messages
-from reconfig_insmc.bag.run_meta import json_of, read_run_meta
+from reconfig_insmc.bag import json_of, PathLike, read_messages, read_run_meta, resolve_input
 from reconfig_insmc.core import linalg
 from reconfig_insmc.core.interfaces import (
     CONSTRAINT_FORCE,
@@ -275,8 +265,6 @@ def _read_series(
     The stamps and value rows of the topics the arrays are made of (the modules ``joints`` and
     the plant's outputs).
     """
-    from rclpy.serialization import deserialize_message
-
     extract = {}
     for j in joints:
         extract[module_topics(j)["state"]] = _state_row
@@ -288,41 +276,27 @@ def _read_series(
     series = {topic: _Series(topic) for topic in extract}
     starts: Dict[str, int] = {}  # reference topic -> episode start of its latest chunk
     last_status = None
-    try:
-        with open(file, "rb") as stream:
-            reader = make_reader(stream)
-            classes: Dict[int, Any] = {}
-            wanted = list(extract) + [RUN_STATUS]
-            for schema, channel, message in reader.iter_messages(
-                topics=wanted, log_time_order=False
-            ):
-                cls = classes.get(channel.id)
-                if cls is None:
-                    if schema is None or channel.message_encoding != MESSAGE_ENCODING:
-                        raise ValueError(
-                            f"{file}: topic {channel.topic}: not CDR-encoded ROS 2 messages"
-                        )
-                    cls = classes[channel.id] = message_class(schema.name)
-                msg = deserialize_message(message.data, cls)
-                if channel.topic == RUN_STATUS:
-                    last_status = msg
-                    continue
-                s = series[channel.topic]
-                try:
-                    if chunked and extract[channel.topic] is _reference_row:
-                        _add_chunk(s, msg, starts)
-                        continue
-                    row = extract[channel.topic](msg)
-                except (IndexError, AttributeError) as exc:
-                    raise ValueError(
-                        f"{file}: topic {channel.topic}: message stamped "
-                        f"{_stamp_ns(msg)} ns lacks a field of docs/interfaces.md "
-                        f"({exc})"
-                    ) from None
-                s.stamps.append(_stamp_ns(msg))
-                s.rows.append(row)
-    except READ_ERRORS as exc:
-        raise ValueError(unreadable(file, exc)) from None
+    # decoded the one way recordings are (reconfig_insmc.bag.read_messages), in file order
+    for topic, _type, _log_time, msg in read_messages(
+        file, list(extract) + [RUN_STATUS], log_time_order=False
+    ):
+        if topic == RUN_STATUS:
+            last_status = msg
+            continue
+        s = series[topic]
+        try:
+            if chunked and extract[topic] is _reference_row:
+                _add_chunk(s, msg, starts)
+                continue
+            row = extract[topic](msg)
+        except (IndexError, AttributeError) as exc:
+            raise ValueError(
+                f"{file}: topic {topic}: message stamped "
+                f"{_stamp_ns(msg)} ns lacks a field of docs/interfaces.md "
+                f"({exc})"
+            ) from None
+        s.stamps.append(_stamp_ns(msg))
+        s.rows.append(row)
     return series, last_status
 
 

@@ -40,7 +40,7 @@ def unreadable(file: Path, exc: BaseException) -> str:
     """Return the message for a file that mcap cannot read, with the way out."""
     return (
         f"{file}: unreadable MCAP ({type(exc).__name__}: {exc}); if the recording was "
-        f"interrupted, run 'reconfig-insmc recover {file}' (mcap_io.recover_mcap) on it"
+        f"interrupted, run 'reconfig-insmc recover {file}' (reconfig_insmc.bag.recover_mcap) on it"
     )
 
 

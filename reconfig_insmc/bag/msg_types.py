@@ -21,6 +21,8 @@ import re
 from pathlib import Path
 from typing import Any, Tuple
 
+from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
+
 from reconfig_insmc.bag.mcap_common import McapIOError
 
 __all__ = ["message_class", "message_definition", "normalize_type", "type_description_hash"]
@@ -73,8 +75,6 @@ def _split_type(name: str) -> Tuple[str, str, str]:
 
 
 def _share_directory(package: str) -> str:
-    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
     try:
         return get_package_share_directory(package, print_warning=False)
     except (PackageNotFoundError, KeyError, LookupError, OSError, ValueError) as exc:

@@ -25,6 +25,7 @@ def _policy_names(enum_cls: Any) -> Dict[int, str]:
 
 @functools.lru_cache(maxsize=1)
 def _qos_enum_names() -> Dict[str, Dict[int, str]]:
+    # rclpy is slow to import and loads the ROS libraries: only QoS objects need its enums
     from rclpy.qos import (
         QoSDurabilityPolicy,
         QoSHistoryPolicy,

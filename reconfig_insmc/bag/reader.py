@@ -14,37 +14,36 @@ from typing import Any, Dict, Iterable, Iterator, Optional, Tuple
 from mcap.reader import make_reader
 from mcap.summary import Summary
 
+from reconfig_insmc.bag.decode import MessageDecoder
 from reconfig_insmc.bag.mcap_common import (
     McapIOError,
-    MESSAGE_ENCODING,
     PathLike,
     READ_ERRORS,
     resolve_input,
     unreadable,
 )
-from reconfig_insmc.bag.msg_types import message_class
 
 __all__ = ["message_counts", "read_messages", "read_raw_messages", "read_summary"]
 
 
 def read_messages(
-    path: PathLike, topics: Optional[Iterable[str]] = None
+    path: PathLike, topics: Optional[Iterable[str]] = None, *, log_time_order: bool = True
 ) -> Iterator[Tuple[str, str, int, Any]]:
     """
-    Yield ``(topic, msg_type, log_time_ns, message)`` in log-time order.
+    Yield ``(topic, msg_type, log_time_ns, message)`` in log-time order (else in file order).
 
     ``path`` is a ``.mcap`` file or a bag directory; ``topics`` optionally restricts the topics.
-    Messages are deserialized with ``rclpy.serialization.deserialize_message`` into the
-    generated Python classes. A truncated file raises :class:`McapIOError`.
+    Messages are decoded the one way recordings are
+    (:class:`~reconfig_insmc.bag.decode.MessageDecoder`: rclpy's deserializer, the generated
+    Python classes). A truncated file or an undecodable message raises :class:`McapIOError`.
     """
-    from rclpy.serialization import deserialize_message
-
     file = resolve_input(path)
     wanted = None if topics is None else list(topics)
+    decoder = MessageDecoder(file)
     with open(file, "rb") as stream:
         try:
             reader = make_reader(stream)
-            iterator = reader.iter_messages(topics=wanted, log_time_order=True)
+            iterator = reader.iter_messages(topics=wanted, log_time_order=log_time_order)
         except READ_ERRORS as exc:
             raise McapIOError(unreadable(file, exc)) from exc
         while True:
@@ -55,19 +54,7 @@ def read_messages(
             if item is None:
                 return
             schema, channel, message = item
-            if channel.message_encoding != MESSAGE_ENCODING or schema is None:
-                raise McapIOError(
-                    f"{file}: topic {channel.topic!r}: cannot deserialize message encoding "
-                    f"{channel.message_encoding!r} (schema {getattr(schema, 'name', None)!r})"
-                )
-            cls = message_class(schema.name)
-            try:
-                msg = deserialize_message(message.data, cls)
-            except Exception as exc:  # noqa: BLE001 - rclpy raises various types
-                raise McapIOError(
-                    f"{file}: topic {channel.topic!r}: cannot deserialize {schema.name} at "
-                    f"log time {message.log_time} ns: {exc}"
-                ) from exc
+            msg = decoder.decode(schema, channel, message.data, message.log_time)
             yield channel.topic, schema.name, message.log_time, msg
 
 
@@ -95,7 +82,7 @@ def read_summary(path: PathLike) -> Tuple[Path, Summary]:
     if summary is None:
         raise McapIOError(
             f"{file}: MCAP file without summary (cut short?); run "
-            f"'reconfig-insmc recover {file}' (mcap_io.recover_mcap) on it"
+            f"'reconfig-insmc recover {file}' (reconfig_insmc.bag.recover_mcap) on it"
         )
     return file, summary
 

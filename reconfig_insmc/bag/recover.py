@@ -6,11 +6,17 @@ intact (the writer hands each finished chunk to the operating system at once).
 :func:`recover_mcap` reads it front to back
 (:class:`~reconfig_insmc.bag.mcap_common.IntactRecords`) and writes every intact record again
 with :class:`~reconfig_insmc.bag.writer.Rosbag2McapWriter`.
+
+:func:`recover_recording` is ``reconfig-insmc recover``: it rewrites a cut-short recording whole
+with :func:`recover_mcap` and keeps the original: in place, the cut file is first linked (or
+copied) to ``<stem>.cut.mcap`` beside it, and the recovered file replaces the original name
+atomically (docs/outputs.md, "Inspecting and recovering recordings").
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
@@ -20,18 +26,22 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
 
 from reconfig_insmc.bag.mcap_common import (
+    bag_file_names,
     check_magic,
     IntactRecords,
     is_complete,
+    McapIOError,
     METADATA_FILE,
     PathLike,
     QOS_KEY,
     READ_ERRORS,
+    read_bag_info,
     resolve_input,
     resolve_output,
     TYPE_HASH_KEY,
 )
 from reconfig_insmc.bag.qos_yaml import normalize_qos_yaml
+from reconfig_insmc.bag.scan import intact_scan, scan_stream
 from reconfig_insmc.bag.writer import (
     bag_info_dict,
     DEFAULT_CHUNK_SIZE,
@@ -43,7 +53,7 @@ from reconfig_insmc.bag.writer import (
     write_metadata_file,
 )
 
-__all__ = ["custom_data_from", "recover_mcap"]
+__all__ = ["backup_path", "custom_data_from", "recover_mcap", "recover_recording"]
 
 
 def recover_mcap(
@@ -226,3 +236,110 @@ def _register_source_channel(
     )
     channel_map[channel.id] = new_id
     return new_id
+
+
+def backup_path(file: Path) -> Path:
+    """``<stem>.cut.mcap`` beside ``file``; ``<stem>.cut.1.mcap`` etc. if that exists."""
+    candidate = file.with_name(f"{file.stem}.cut.mcap")
+    i = 1
+    while candidate.exists() or candidate.is_symlink():
+        candidate = file.with_name(f"{file.stem}.cut.{i}.mcap")
+        i += 1
+    return candidate
+
+
+def _keep_original(file: Path, backup: Path) -> str:
+    """Make ``backup`` hold the bytes of ``file``: a hard link if possible, else a copy."""
+    try:
+        os.link(file, backup)
+        return "link"
+    except OSError:
+        pass
+    tmp = backup.with_name(f".{backup.name}.copying")
+    try:
+        shutil.copyfile(file, tmp)
+        with open(tmp, "rb+") as stream:
+            os.fsync(stream.fileno())
+        os.replace(tmp, backup)
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise McapIOError(
+            f"{file}: cannot keep the original as {backup} ({exc.strerror or exc}); "
+            "nothing was changed"
+        ) from None
+    return "copy"
+
+
+def recover_recording(path: PathLike, out: Optional[PathLike] = None) -> Dict[str, Any]:
+    """
+    Rewrite a cut-short recording whole; return what was done.
+
+    Without ``out`` the recovered file takes the original's name and the cut file is kept as
+    :func:`backup_path`; with ``out`` (a ``.mcap`` file or bag directory, which must not exist
+    yet) the original is left alone. An intact file is not touched (``intact: True``).
+    Keys: file (the recording to use from now on), intact, messages, chunks (complete chunks of
+    the cut file), unreadable_bytes, backup, out.
+    """
+    src = resolve_input(path)
+    size = check_magic(src)
+    scan = intact_scan(src)
+    if scan is not None:
+        return {
+            "file": str(src),
+            "intact": True,
+            "messages": scan.message_count,
+            "chunks": scan.chunk_count,
+            "unreadable_bytes": 0,
+            "backup": None,
+            "out": None,
+        }
+    scan = scan_stream(src, ())
+    result = {
+        "intact": False,
+        "chunks": scan.chunk_count,
+        "unreadable_bytes": size - scan.readable_bytes,
+        "backup": None,
+        "out": None,
+        "scanned_messages": scan.message_count,
+    }
+    if out is None:
+        backup = backup_path(src)
+        # recover_mcap writes metadata.yaml beside the file: keep one that describes other files
+        meta = src.parent / METADATA_FILE
+        foreign = None
+        if meta.is_file() and src.name not in bag_file_names(read_bag_info(meta)):
+            foreign = meta.read_bytes()
+        how = _keep_original(src, backup)
+        try:
+            saved = recover_mcap(src)
+        except BaseException:
+            # recover_mcap replaces src only once the new file is complete: src is the original
+            if how == "link" and backup.exists() and os.path.samefile(src, backup):
+                backup.unlink()
+            raise
+        finally:
+            if foreign is not None and (not meta.is_file() or meta.read_bytes() != foreign):
+                tmp = meta.with_name(f".{METADATA_FILE}.restoring")
+                tmp.write_bytes(foreign)
+                os.replace(tmp, meta)
+        result.update(
+            file=str(src),
+            backup=str(backup),
+            messages=saved,
+            metadata_kept=str(meta) if foreign is not None else None,
+        )
+    else:
+        dst = resolve_output(out)
+        if dst.exists():
+            raise McapIOError(f"{dst}: already exists; choose a new --out (nothing was changed)")
+        if (dst.parent / METADATA_FILE).exists():
+            raise McapIOError(
+                f"{dst.parent / METADATA_FILE}: already exists (another recording's bag "
+                "directory?); choose a new --out (nothing was changed)"
+            )
+        saved = recover_mcap(src, dst)
+        result.update(file=str(dst), out=str(dst), messages=saved)
+    return result

@@ -40,9 +40,6 @@ from reconfig_insmc.bag.reader import read_raw_messages, read_summary
 from reconfig_insmc.core.interfaces import CLOCK
 
 MIN_REPLAY_DEPTH = 10000
-#: the recording cannot be replayed (missing file, unknown topic or type): the one error type
-#: of the recording tools
-ReplayError = McapIOError
 
 
 @dataclass
@@ -61,6 +58,7 @@ def qos_from_offered(text: str, *, min_depth: int = MIN_REPLAY_DEPTH):
     History, depth, reliability and durability are taken over; deadline, lifespan and liveliness
     stay at their defaults.
     """
+    # rclpy is slow to import and loads the ROS libraries: only replaying needs QoS objects
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     profiles, _ = parse_offered_qos(text)
@@ -90,6 +88,7 @@ def qos_from_offered(text: str, *, min_depth: int = MIN_REPLAY_DEPTH):
 
 
 def _fallback_qos():
+    # rclpy is slow to import: only replaying needs QoS objects
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
@@ -107,7 +106,7 @@ def replay_topics(
     Return the topics to replay (name -> ReplayTopic with type, QoS and message count).
 
     ``topics``: replay only these (``/clock`` is always added if recorded); a name that is not in
-    the recording raises :class:`ReplayError`.
+    the recording raises :class:`McapIOError`.
     """
     file, summary = read_summary(path)
     counts = summary.statistics.channel_message_counts if summary.statistics else {}
@@ -124,7 +123,7 @@ def replay_topics(
         wanted = list(dict.fromkeys(topics))
         unknown = [t for t in wanted if t not in found]
         if unknown:
-            raise ReplayError(
+            raise McapIOError(
                 f"{file}: topics not in the recording: {', '.join(unknown)} "
                 f"(recorded: {', '.join(sorted(found))})"
             )
@@ -147,7 +146,7 @@ class Player:
         loop: bool = False,
     ):
         if not (rate >= 0.0):
-            raise ReplayError(f"rate must be >= 0 (0 = as fast as possible), got {rate!r}")
+            raise McapIOError(f"rate must be >= 0 (0 = as fast as possible), got {rate!r}")
         self.node = node
         self.path = resolve_input(path)
         self.rate = float(rate)
@@ -220,6 +219,7 @@ class Player:
 
     def wait_for_acks(self, timeout_s: float) -> bool:
         """Wait until reliable subscribers acknowledged everything published (True if so)."""
+        # rclpy is slow to import: only waiting for acknowledgements needs Duration
         from rclpy.duration import Duration
 
         deadline = time.monotonic() + timeout_s

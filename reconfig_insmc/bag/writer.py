@@ -39,6 +39,7 @@ import threading
 import time
 import weakref
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Union
 
@@ -73,8 +74,6 @@ _UINT64_MAX = 2**64 - 1
 
 
 def _library_string() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         own = version("reconfig_insmc")
     except PackageNotFoundError:
@@ -83,7 +82,7 @@ def _library_string() -> str:
         mcap_version = version("mcap")
     except PackageNotFoundError:
         mcap_version = "unknown"
-    return f"reconfig_insmc.bag.mcap_io {own} (mcap-python {mcap_version})"
+    return f"reconfig_insmc.bag {own} (mcap-python {mcap_version})"
 
 
 class _DirectSink:

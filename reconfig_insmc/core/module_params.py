@@ -55,7 +55,13 @@ VGSTA_KEYS = ("rho_v", "epsilon2", "zeta1", "zeta2", "phi", "kappa3")
 
 
 class ParameterError(ValueError):
-    """A module parameter is missing or invalid: the message names it."""
+    """
+    A parameter is missing or invalid: the message names it.
+
+    The package's one parameter error: a module's parameters here, and the nodes' own ROS
+    parameters (``mcap_recorder``, ``mcap_player``, ``module_controller``), which report it in
+    one line and exit 2.
+    """
 
 
 def module_parameters(module, index: int, controller: str, control_period: float) -> dict:

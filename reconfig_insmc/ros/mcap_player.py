@@ -1,5 +1,5 @@
 """
-Node ``mcap_player``: replay a recording like ``ros2 bag play`` (reconfig_insmc.bag.replay).
+Node ``mcap_player``: replay a recording like ``ros2 bag play`` (reconfig_insmc.bag.Player).
 
 Parameters: ``input`` (bag directory or .mcap file, required), ``rate`` (default 1.0; 0 = as fast
 as possible), ``topics`` (optional list: replay only these, plus /clock), ``loop`` (default false:
@@ -28,7 +28,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from reconfig_insmc.ros import common as ros_common
-from reconfig_insmc.bag.replay import Player, ReplayError
+from reconfig_insmc.bag import McapIOError, Player
+from reconfig_insmc.core.module_params import ParameterError
 
 NODE_NAME = "mcap_player"
 EXIT_OK, EXIT_TIMEOUT, EXIT_USAGE = 0, 1, 2
@@ -65,10 +66,6 @@ PARAMETERS: Dict[str, ros_common.Param] = {
 _NUMERIC = ("rate", "wait_timeout_s", "ack_timeout_s")
 
 
-class ParameterError(ValueError):
-    """A bad parameter value: reported in one line, exit code 2."""
-
-
 class McapPlayer(Node):
     def __init__(self, **kwargs: Any):
         super().__init__(NODE_NAME, **kwargs)
@@ -80,7 +77,7 @@ class McapPlayer(Node):
             self.player = Player(
                 self, p["input"], rate=p["rate"], topics=p["topics"], loop=p["loop"]
             )
-        except ReplayError as exc:
+        except McapIOError as exc:
             raise ParameterError(str(exc)) from None
         total = sum(t.count for t in self.player.topics.values())
         self.get_logger().info(

@@ -3,7 +3,7 @@ Node ``mcap_recorder``: record a run's topics to a rosbag2-compatible MCAP bag.
 
 Subscribes (``raw=True``: serialized CDR, nothing is deserialized in the hot path) to
 ``interfaces.recorded_topics(modules)`` and writes every message with
-:class:`reconfig_insmc.bag.mcap_io.Rosbag2McapWriter` (docs/interfaces.md, "Recorder").
+:class:`reconfig_insmc.bag.Rosbag2McapWriter` (docs/interfaces.md, "Recorder").
 
 log_time of a message:
 
@@ -50,8 +50,14 @@ from rclpy.task import Future
 
 from reconfig_insmc.core import interfaces
 from reconfig_insmc.ros import common as ros_common
-from reconfig_insmc.bag.mcap_io import McapIOError, message_class, Rosbag2McapWriter
-from reconfig_insmc.bag.run_meta import add_run_meta, RUN_META_RECORD
+from reconfig_insmc.bag import (
+    add_run_meta,
+    McapIOError,
+    message_class,
+    Rosbag2McapWriter,
+    RUN_META_RECORD,
+)
+from reconfig_insmc.core.module_params import ParameterError
 
 NODE_NAME = "mcap_recorder"
 EXIT_OK, EXIT_SHORT, EXIT_USAGE = 0, 1, 2
@@ -86,10 +92,6 @@ PARAMETERS: Dict[str, ros_common.Param] = {
         dynamic=True,
     ),
 }
-
-
-class ParameterError(ValueError):
-    """A bad parameter value: reported in one line, exit code 2."""
 
 
 def ros_args(
