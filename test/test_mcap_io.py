@@ -393,6 +393,56 @@ def test_own_readers(recorded):
     assert [m for *_, m in only] == [m for _, _, m in expected["/clock"]]
 
 
+def test_read_messages_in_file_order(tmp_path):
+    """``log_time_order=False`` gives the messages in the order they were written."""
+    with Rosbag2McapWriter(tmp_path / "order") as w:
+        ch = w.add_topic("/j", "sensor_msgs/msg/JointState")
+        written = [5, 1, 4, 2, 3]  # log times out of order, each message names its own
+        for t in written:
+            w.write(ch, serialize_message(JointState(name=[f"m{t}"])), t)
+    in_file = [(t, list(m.name)) for _, _, t, m in read_messages(w.path, log_time_order=False)]
+    assert in_file == [(t, [f"m{t}"]) for t in written]
+    by_time = [t for _, _, t, _ in read_messages(w.path)]
+    assert by_time == sorted(written)
+
+
+def test_the_one_decoder_reads_what_rclpy_serializes():
+    """decode_message and header_stamp_ns against the message rclpy serialized, both orders."""
+    m = JointState(name=["a", "b"], position=[1.5, -2.0], effort=[0.25])
+    m.header.stamp = Time(sec=1_700_000_123, nanosec=456_789)
+    m.header.frame_id = "f"
+    data = serialize_message(m)
+    assert bag.decode_message(data, "sensor_msgs/msg/JointState") == m
+    assert bag.header_stamp_ns(data) == 1_700_000_123 * 1_000_000_000 + 456_789
+    # big-endian CDR (encapsulation 00 00): the stamp is read in that byte order
+    big = b"\x00\x00\x00\x00" + (-3).to_bytes(4, "big", signed=True) + (7).to_bytes(4, "big")
+    assert bag.header_stamp_ns(big) == -3 * 1_000_000_000 + 7
+    with pytest.raises(McapIOError, match="no/msg/Such"):
+        bag.decode_message(data, "no/msg/Such")
+
+
+def test_the_one_decoder_names_the_file_and_topic_of_what_it_cannot_decode(tmp_path):
+    """A channel that is not CDR, and bytes that are not the schema's type, are McapIOErrors."""
+    from mcap.writer import Writer
+
+    file = tmp_path / "odd.mcap"
+    with open(file, "wb") as stream:
+        w = Writer(stream)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("sensor_msgs/msg/JointState", "ros2msg", b"")
+        json_ch = w.register_channel("/json", "json", sid)
+        cut_ch = w.register_channel("/cut", "cdr", sid)
+        w.add_message(cut_ch, 1, serialize_message(JointState(name=["a"]))[:7], 1)
+        w.add_message(json_ch, 2, b"{}", 2)
+        w.finish()
+    with pytest.raises(McapIOError, match=f"{re.escape(str(file))}: topic '/cut': cannot "
+                       "deserialize sensor_msgs/msg/JointState at log time 1 ns"):
+        list(read_messages(file, topics=["/cut"]))
+    with pytest.raises(McapIOError, match=f"{re.escape(str(file))}: topic '/json': cannot "
+                       "deserialize message encoding 'json'"):
+        list(read_messages(file, topics=["/json"]))
+
+
 # ------------------------------------------------------------------------------ schema text
 
 
