@@ -13,9 +13,9 @@ reads it for every state and command).
 Not here, on purpose:
 
 * the nodes' codec of their live fixed-shape messages (:mod:`reconfig_insmc.ros.cdr`:
-  precompiled layouts and struct decoders of JointState and JointTrajectory, about 6 us a
-  JointState against about 30 us through rclpy, for the step loop). It reads topics, not
-  recordings, and stays with the nodes;
+  precompiled layouts and struct decoders of JointState and JointTrajectory, several times
+  faster than rclpy's deserializer, for the step loop). It reads topics, not recordings, and
+  stays with the nodes;
 * ``analysis.foxglove_layout.read_topics``, which reads a recording the way Foxglove does, from
   the schemas stored in the file (``mcap_ros2``): its figure and its test of the layout's user
   scripts stand for what Foxglove shows.
