@@ -7,7 +7,8 @@ one job, and may change:
 
 * writing: :class:`Rosbag2McapWriter` (``writer``; the file layout is described there, its
   fast message path in ``fast_writer``), :func:`add_run_meta` (``run_meta``),
-  :func:`qos_profiles_to_yaml` (``qos_yaml``), ``ROS_DISTRO``, ``BAG_METADATA_VERSION``;
+  :func:`qos_profiles_to_yaml` (``qos_yaml``), ``ROS_DISTRO``, ``BAG_METADATA_VERSION``
+  (``bag_info``: what ``metadata.yaml`` holds);
 * reading: :func:`read_messages`, :func:`message_counts` (``reader``); :func:`read_run_meta`,
   :func:`json_of`, ``RUN_META_RECORD``, ``RUN_META_KEY`` (``run_meta``);
 * decoding, the one way a recorded message is decoded: :class:`MessageDecoder`,
@@ -32,6 +33,7 @@ objects, message classes) imports it when called.
 
 from __future__ import annotations
 
+from reconfig_insmc.bag.bag_info import BAG_METADATA_VERSION, ROS_DISTRO
 from reconfig_insmc.bag.decode import decode_message, header_stamp_ns, MessageDecoder
 from reconfig_insmc.bag.info import cut_short_line, inspect_recording
 from reconfig_insmc.bag.mcap_common import (
@@ -62,7 +64,7 @@ from reconfig_insmc.bag.run_meta import (
     RUN_META_RECORD,
 )
 from reconfig_insmc.bag.tool_text import format_info, format_recover
-from reconfig_insmc.bag.writer import BAG_METADATA_VERSION, ROS_DISTRO, Rosbag2McapWriter
+from reconfig_insmc.bag.writer import Rosbag2McapWriter
 
 __all__ = [
     "BAG_METADATA_VERSION",

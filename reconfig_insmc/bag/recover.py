@@ -42,13 +42,12 @@ from reconfig_insmc.bag.mcap_common import (
 )
 from reconfig_insmc.bag.qos_yaml import normalize_qos_yaml
 from reconfig_insmc.bag.scan import intact_scan, scan_stream
-from reconfig_insmc.bag.writer import (
+from reconfig_insmc.bag.writer import DEFAULT_CHUNK_SIZE, Rosbag2McapWriter
+from reconfig_insmc.bag.bag_info import (
     bag_info_dict,
-    DEFAULT_CHUNK_SIZE,
     METADATA_RECORD_KEY,
     METADATA_RECORD_NAME,
     NO_MESSAGE_TIME,
-    Rosbag2McapWriter,
     topic_entry,
     write_metadata_file,
 )

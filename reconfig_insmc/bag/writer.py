@@ -34,20 +34,25 @@ from __future__ import annotations
 import atexit
 import functools
 import operator
-import os
 import threading
 import time
 import weakref
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
-from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Union
 
 from mcap.writer import CompressionType
 
+from reconfig_insmc.bag.bag_info import (
+    bag_info_dict,
+    METADATA_RECORD_KEY,
+    METADATA_RECORD_NAME,
+    NO_MESSAGE_TIME,
+    topic_entry,
+    write_metadata_file,
+)
 from reconfig_insmc.bag.fast_writer import FastWriter
 from reconfig_insmc.bag.mcap_common import (
-    BAG_INFO_KEY,
     dump_yaml,
     McapIOError,
     MESSAGE_ENCODING,
@@ -59,17 +64,12 @@ from reconfig_insmc.bag.mcap_common import (
 )
 from reconfig_insmc.bag.msg_types import message_definition, normalize_type, type_description_hash
 from reconfig_insmc.bag.qos_yaml import qos_list
+from reconfig_insmc.bag.sink import DirectSink
 
-__all__ = ["bag_info_dict", "Rosbag2McapWriter", "topic_entry", "write_metadata_file"]
+__all__ = ["DEFAULT_CHUNK_SIZE", "Rosbag2McapWriter"]
 
-ROS_DISTRO = "jazzy"
-BAG_METADATA_VERSION = 9  #: rosbag2 bag information format of Jazzy
-STORAGE_IDENTIFIER = "mcap"
 PROFILE = "ros2"
 DEFAULT_CHUNK_SIZE = 768 * 1024  #: bytes; libmcap's default chunk size, used by rosbag2
-METADATA_RECORD_NAME = "rosbag2"
-METADATA_RECORD_KEY = "serialized_metadata"
-NO_MESSAGE_TIME = 2**63 - 1  #: rosbag2's starting time of a bag without messages
 _UINT64_MAX = 2**64 - 1
 
 
@@ -83,39 +83,6 @@ def _library_string() -> str:
     except PackageNotFoundError:
         mcap_version = "unknown"
     return f"reconfig_insmc.bag {own} (mcap-python {mcap_version})"
-
-
-class _DirectSink:
-    """Unbuffered file sink: every write() reaches the OS at once (survives SIGKILL)."""
-
-    def __init__(self, path: Path, overwrite: bool):
-        flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
-        self._fd: Optional[int] = os.open(path, flags | getattr(os, "O_CLOEXEC", 0), 0o644)
-        self._position = 0
-
-    def write(self, data: Any) -> int:
-        view = memoryview(data).cast("B")
-        total = len(view)
-        while view:
-            written = os.write(self._fd, view)  # type: ignore[arg-type]
-            view = view[written:]
-        self._position += total
-        return total
-
-    def tell(self) -> int:
-        return self._position
-
-    def flush(self) -> None:
-        pass
-
-    def fsync(self) -> None:
-        if self._fd is not None:
-            os.fsync(self._fd)
-
-    def close(self) -> None:
-        if self._fd is not None:
-            fd, self._fd = self._fd, None
-            os.close(fd)
 
 
 @dataclass
@@ -148,58 +115,6 @@ def _compression_type(compression: Optional[str], where: str) -> CompressionType
     if name == "lz4":
         return CompressionType.LZ4
     raise McapIOError(f"{where}: unknown compression {compression!r} (use 'zstd', 'lz4' or None)")
-
-
-def bag_info_dict(
-    file_name: str,
-    count: int,
-    start: int,
-    duration: int,
-    topics: List[Dict[str, Any]],
-    custom: Mapping[str, str],
-) -> Dict[str, Any]:
-    """
-    Return rosbag2's BagMetadata (version 9) as a dict in the key order that rosbag2 writes.
-
-    ``topics`` are :func:`topic_entry` dicts (rosbag2's ``topics_with_message_count``).
-    """
-    return {
-        "version": BAG_METADATA_VERSION,
-        "storage_identifier": STORAGE_IDENTIFIER,
-        "duration": {"nanoseconds": duration},
-        "starting_time": {"nanoseconds_since_epoch": start},
-        "message_count": count,
-        "topics_with_message_count": topics,
-        "compression_format": "",  # chunk compression is internal to the MCAP file
-        "compression_mode": "",
-        "relative_file_paths": [file_name],
-        "files": [
-            {
-                "path": file_name,
-                "starting_time": {"nanoseconds_since_epoch": start},
-                "duration": {"nanoseconds": duration},
-                "message_count": count,
-            }
-        ],
-        "custom_data": dict(custom) or None,
-        "ros_distro": ROS_DISTRO,
-    }
-
-
-def topic_entry(
-    name: str, msg_type: str, fmt: str, qos: Any, type_hash: str, count: int
-) -> Dict[str, Any]:
-    """Return one ``topics_with_message_count`` entry of the bag information."""
-    return {
-        "topic_metadata": {
-            "name": name,
-            "type": msg_type,
-            "serialization_format": fmt,
-            QOS_KEY: qos,
-            "type_description_hash": type_hash,
-        },
-        "message_count": count,
-    }
 
 
 class Rosbag2McapWriter:
@@ -261,7 +176,7 @@ class Rosbag2McapWriter:
             )
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            self._sink = _DirectSink(self.path, overwrite)
+            self._sink = DirectSink(self.path, overwrite)
         except FileExistsError:
             raise McapIOError(
                 f"{self.path}: already exists; pass overwrite=True to replace it"
@@ -557,12 +472,3 @@ class Rosbag2McapWriter:
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
         return f"Rosbag2McapWriter({str(self.path)!r}, {state}, {self._message_count} messages)"
-
-
-def write_metadata_file(directory: Path, info: Mapping[str, Any]) -> Path:
-    """Atomically write ``directory/metadata.yaml`` with ``rosbag2_bagfile_information``."""
-    path = directory / METADATA_FILE
-    tmp = directory / (METADATA_FILE + ".tmp")
-    tmp.write_text(dump_yaml({BAG_INFO_KEY: info}) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-    return path
