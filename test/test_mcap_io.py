@@ -840,3 +840,14 @@ def test_resolve_input_names_what_is_wrong(tmp_path):
     (tmp_path / "run" / "stray.mcap").write_bytes(b"")
     # metadata.yaml names the recording among several .mcap files
     assert resolve_input(tmp_path / "run") == writer.path
+
+
+def test_importing_the_package_loads_no_rclpy():
+    """``import reconfig_insmc.bag`` loads no rclpy module (its docstring says so)."""
+    code = (
+        "import sys, reconfig_insmc.bag\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy'))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "[]", p.stdout

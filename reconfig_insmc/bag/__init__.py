@@ -6,17 +6,17 @@ This package's one public face: import from ``reconfig_insmc.bag`` only. The nam
 one job, and may change:
 
 * writing: :class:`Rosbag2McapWriter` (``writer``; the file layout is described there, its
-  fast message path in ``fast_writer``), :func:`add_run_meta` (``run_meta``),
-  :func:`qos_profiles_to_yaml` (``qos_yaml``), ``ROS_DISTRO``, ``BAG_METADATA_VERSION``
-  (``bag_info``: what ``metadata.yaml`` holds);
+  fast message path in ``fast_writer``, its file sink in ``sink``), :func:`add_run_meta`
+  (``run_meta``), :func:`qos_profiles_to_yaml` (``qos_yaml``), ``ROS_DISTRO``,
+  ``BAG_METADATA_VERSION`` (``bag_info``: what ``metadata.yaml`` holds);
 * reading: :func:`read_messages`, :func:`message_counts` (``reader``); :func:`read_run_meta`,
   :func:`json_of`, ``RUN_META_RECORD``, ``RUN_META_KEY`` (``run_meta``);
 * decoding, the one way a recorded message is decoded: :class:`MessageDecoder`,
   :func:`decode_message`, :func:`header_stamp_ns` (``decode``);
 * message types: :func:`message_class`, :func:`message_definition`,
   :func:`type_description_hash` (``msg_types``);
-* ``reconfig-insmc info``: :func:`inspect_recording` (``info``, over the pass of ``scan``),
-  :func:`cut_short_line`, :func:`format_info` (``tool_text``);
+* ``reconfig-insmc info``: :func:`inspect_recording`, :func:`cut_short_line` (``info``, over
+  the pass of ``scan``), :func:`format_info` (``tool_text``);
 * ``reconfig-insmc recover``: :func:`recover_recording`, :func:`recover_mcap` (``recover``),
   :func:`format_recover` (``tool_text``);
 * replay: :class:`Player`, :func:`replay_topics`, :func:`qos_from_offered`,
@@ -27,8 +27,8 @@ one job, and may change:
   and the file system raise on a damaged file), ``METADATA_FILE``, ``PathLike``
   (``mcap_common``).
 
-Importing the package loads ``mcap`` and ``yaml``, not rclpy: what needs rclpy (decoding, QoS
-objects, message classes) imports it when called.
+Importing the package loads ``mcap``, ``yaml`` and ``ament_index_python``, not rclpy: what needs
+rclpy (decoding, QoS objects) imports it when called.
 """
 
 from __future__ import annotations
