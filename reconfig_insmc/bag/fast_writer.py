@@ -4,11 +4,11 @@
 ``mcap.writer.Writer.add_message`` builds a ``Message`` record object and writes its five
 fields and its length with seven calls into a record builder; a chunk's message index is
 written with two calls per message when the chunk is finished. At 1 kHz with 12 messages a
-step that was the recorder's largest cost in one process (docs/benchmarks.md, "The
-recorder's writes"). :class:`FastWriter` appends a message record with one precompiled struct
-and writes each message index with one pack: the median write of a 10 s realtime recording's
-messages went from 5.8-6.2 us to 1.6-2.9 us (measured there). Everything else (chunks,
-compression, statistics, summary, footer) is ``mcap``'s own code.
+step that was the recorder's largest cost in one process (docs/benchmarks.md, finding 14).
+:class:`FastWriter` appends a message record with one precompiled struct and writes each
+message index with one pack: the median write went from 5.8-6.2 us to 1.6-2.9 us (measured
+there). Everything else (chunks, compression, statistics, summary, footer) is ``mcap``'s own
+code.
 
 Why it reads ``Writer``'s private state: ``mcap``'s public API has no faster way in. A message
 reaches a chunk only through ``Writer.add_message`` (the per-record object and calls above),
