@@ -151,7 +151,7 @@ SUPPORT = 14  # and the support mask (nq entries)
 @njit
 def forces(xs, nq, tau_motor, idx, par, drv, gen):
     """
-    Write the generalized forces (N m) at the state ``xs`` into ``gen``: 0, or the overload.
+    Write each joint's generalized force (N m) at the state ``xs`` into ``gen``.
 
     Returns (0, 0.0), or (1 + the overloaded module, its torsion (rad)).
 
