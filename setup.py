@@ -32,6 +32,13 @@ setup(
             "mcap_recorder = reconfig_insmc.ros.mcap_recorder:main",
             "mcap_player = reconfig_insmc.ros.mcap_player:main",
             "arm_host = reconfig_insmc.ros.arm_host:main",
-        ]
+        ],
+        # the decentralized laws (docs/controllers.md): a user's package registers its own here
+        "reconfig_insmc.controllers": [
+            "insmc = reconfig_insmc.core.controllers:INSMCController",
+            "smc = reconfig_insmc.core.controllers:SMCController",
+            "pid = reconfig_insmc.core.baselines:PIDController",
+            "adrc = reconfig_insmc.core.baselines:ADRCController",
+        ],
     },
 )

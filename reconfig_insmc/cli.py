@@ -140,17 +140,22 @@ def _print_summary(m: dict) -> None:
 
 
 def cmd_report(args) -> int:
+    laws = args.controllers
+    if laws is not None and not {"smc", "insmc"} <= set(laws):
+        raise UserError("--controllers: the report compares smc and insmc: name both")
     out = _writable_dir(args.out)
     log = lambda s: print(s, flush=True)  # noqa: E731
     if args.backend == "inprocess":
         from reconfig_insmc.analysis.experiments import report_inprocess
 
-        summary = report_inprocess(out, args.duration, progress=log)
+        summary = report_inprocess(out, args.duration, progress=log, controllers=laws)
     else:
         from reconfig_insmc.runner import RunError, report_ros
 
         try:
-            summary = report_ros(out, args.duration, progress=log, mode=args.mode)
+            summary = report_ros(
+                out, args.duration, progress=log, mode=args.mode, controllers=laws
+            )
         except RunError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
@@ -282,6 +287,7 @@ def cmd_montecarlo(args) -> int:
             jobs=args.jobs,
             duration=duration,
             progress=mc.tty_progress(f"montecarlo {cfg.name}"),
+            controllers=args.controllers,
         )
     except mc.MonteCarloError as exc:
         raise UserError(str(exc)) from None
@@ -461,12 +467,74 @@ def cmd_replay(args) -> int:
         return 0
 
 
+def _installed_laws() -> tuple[str, ...]:
+    from reconfig_insmc.core.registry import RegistryError, law_names
+
+    try:
+        return law_names()
+    except RegistryError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _law(text: str) -> str:
+    """Argument type: the name of an installed law."""
+    names = _installed_laws()
+    if text not in names:
+        raise argparse.ArgumentTypeError(
+            f"invalid choice: {text!r} (choose from {', '.join(names)})"
+        )
+    return text
+
+
+def _laws(text: str) -> tuple[str, ...]:
+    """Argument type: installed laws, comma-separated, each once."""
+    laws = tuple(x.strip() for x in text.split(","))
+    for law in laws:
+        _law(law)
+    if len(set(laws)) != len(laws):
+        raise argparse.ArgumentTypeError(f"a law is named twice in {text!r}")
+    return laws
+
+
+def cmd_controllers(args) -> int:
+    from reconfig_insmc.core.registry import RegistryError, distribution, law_class, law_names
+    from reconfig_insmc.core.law import parameter_table
+
+    try:
+        names = law_names()
+        classes = {n: law_class(n) for n in names}
+    except RegistryError as exc:
+        raise UserError(str(exc)) from None
+    if args.markdown:
+        print(parameter_table(classes), end="")
+        return 0
+    for n, cls in classes.items():
+        doc = (cls.__doc__ or "").strip().splitlines()
+        print(f"{n}  ({cls.__module__}.{cls.__name__}, from {distribution(n)})")
+        if doc:
+            print(f"    {doc[0]}")
+        for prm in cls.PARAMETERS:
+            print(
+                f"    {n}.{prm.name} [{prm.unit}] default {_shown(prm.default)}, "
+                f"{prm.bounds_text()}: {prm.description}"
+            )
+    return 0
+
+
+def _shown(v) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+    return v if isinstance(v, str) else f"{v:g}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="reconfig-insmc", description=__doc__.strip().splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("simulate", help="run the closed loop in one process")
     s.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
-    s.add_argument("--controller", choices=("insmc", "smc"), required=True)
+    s.add_argument(
+        "--controller", type=_law, required=True, help="an installed law (see: controllers)"
+    )
     s.add_argument(
         "--duration", type=_positive_float, default=None, help="seconds (default: the config's)"
     )
@@ -484,12 +552,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="ros: through the ROS 2 nodes, recorded to MCAP; inprocess: the reference simulation",
     )
     r.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    r.add_argument(
+        "--controllers",
+        type=_laws,
+        default=None,
+        metavar="A,B,...",
+        help="the laws to run, smc and insmc among them (default: every installed law)",
+    )
     r.set_defaults(func=cmd_report)
     u = sub.add_parser(
         "run", help="the distributed run: simulator, one node per module, MCAP recorder"
     )
     u.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
-    u.add_argument("--controller", choices=("insmc", "smc"), required=True)
+    u.add_argument(
+        "--controller", type=_law, required=True, help="an installed law (see: controllers)"
+    )
     u.add_argument(
         "--duration", type=_positive_float, default=None, help="seconds (default: the config's)"
     )
@@ -579,7 +656,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=_positive_float, default=None, help="seconds (default: the config's)"
     )
     mc.add_argument("--out", required=True, help="output directory")
+    mc.add_argument(
+        "--controllers",
+        type=_laws,
+        default=None,
+        metavar="A,B,...",
+        help="the laws to run on each plant (default: every installed law)",
+    )
     mc.set_defaults(func=cmd_montecarlo)
+    ct = sub.add_parser("controllers", help="list the installed laws and their parameters")
+    ct.add_argument("--markdown", action="store_true", help="the table of docs/parameters.md")
+    ct.set_defaults(func=cmd_controllers)
     v = sub.add_parser("validate", help="check an arm description")
     v.add_argument("--config", required=True)
     v.set_defaults(func=cmd_validate)

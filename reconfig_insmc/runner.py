@@ -784,7 +784,13 @@ def _num(v: str):
         return v
 
 
-def report_ros(out: Path, duration: float, progress=None, mode: str = "lockstep") -> dict:
+def report_ros(
+    out: Path,
+    duration: float,
+    progress=None,
+    mode: str = "lockstep",
+    controllers: tuple[str, ...] | None = None,
+) -> dict:
     """Run the four experiments through the ROS 2 nodes; figures from the MCAP recordings."""
     from reconfig_insmc.analysis.experiments import run_experiments
     from reconfig_insmc.analysis.recordings import arrays_from_mcap
@@ -799,7 +805,7 @@ def report_ros(out: Path, duration: float, progress=None, mode: str = "lockstep"
         arrays, meta, _ = arrays_from_mcap(d / "run.mcap")
         return {"arrays": arrays, "meta": meta, "metrics": metrics}
 
-    summary = run_experiments(out, one)
+    summary = run_experiments(out, one, controllers=controllers)
     reconfiguration_demo(out, duration, progress, mode)
     return summary
 

@@ -27,6 +27,7 @@ import math
 import numpy as np
 import pytest
 
+from reconfig_insmc.core.controllers import INSMCGains, SMCGains
 from reconfig_insmc.core.controllers import (
     INSMCController,
     JointReference,
@@ -41,6 +42,16 @@ H_FD = 1e-6  # control period of the finite-difference checks (s)
 # ----------------------------------------------------------------------- the paper, written here
 def sgn(x):
     return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+def _insmc(m):
+    """The INSMC gains of module ``m`` of an arm description."""
+    return INSMCGains.from_params(m.gains["insmc"])
+
+
+def _smc(m):
+    """The SMC gains of module ``m`` of an arm description."""
+    return SMCGains.from_params(m.gains["smc"])
 
 
 def sat(x):
@@ -95,7 +106,7 @@ def _nominal(cfg_a):
 
 def _insmc_gains(cfg_a):
     """Gains with every term of the law switched on, and no two of them equal."""
-    g = cfg_a.modules[0].insmc
+    g = _insmc(cfg_a.modules[0])
     return dataclasses.replace(
         g,
         k1=60.0,
@@ -303,7 +314,7 @@ def test_smc_surface_dynamics_on_the_exact_model(cfg_a):
     exact model (derivation note, "Conventional SMC baseline").
     """
     nom = _nominal(cfg_a)
-    gains = dataclasses.replace(cfg_a.modules[0].smc, lam=40.0, gain_nm=0.3)
+    gains = dataclasses.replace(_smc(cfg_a.modules[0]), lam=40.0, gain_nm=0.3)
     b = 1.0 / (nom.rotor_inertia * nom.gear_ratio)
     probes = []
     for sign, t0 in ((1.0, 0.0), (-1.0, 0.4), (1.0, 1.3)):
@@ -377,7 +388,7 @@ def test_smc_reaches_its_surface_then_the_error_decays_as_exp_minus_lambda_t(cfg
     """
     h = 1e-4
     cfg, mod = _one_module_exact(cfg_a, h, gravity=True)
-    gains = dataclasses.replace(mod.smc, lam=25.0, gain_nm=0.2)
+    gains = dataclasses.replace(_smc(mod), lam=25.0, gain_nm=0.2)
     ctrl = SMCController(mod.nominal, gains, h)
     b = mod.nominal.b
 
@@ -418,7 +429,7 @@ def test_insmc_closed_loop_through_the_plant_keeps_eq16_and_the_s2_identity(cfg_
         _insmc_gains(cfg_a),
         adaptation_gain=(3.0, 2.0, 4.0, 9.0),
         vgsta=dataclasses.replace(
-            mod.insmc.vgsta, rho_v=1.0, epsilon2=0.1, zeta1=0.0, zeta2=0.0, phi=0.5, kappa3=1.0
+            _insmc(mod).vgsta, rho_v=1.0, epsilon2=0.1, zeta1=0.0, zeta2=0.0, phi=0.5, kappa3=1.0
         ),
     )
     ctrl = INSMCController(mod.nominal, g, h)

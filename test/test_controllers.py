@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from reconfig_insmc.core.controllers import INSMCGains, SMCGains
 from reconfig_insmc.core.controllers import (
     INSMCController,
     JointReference,
@@ -21,6 +22,16 @@ from reconfig_insmc.core.controllers import (
 )
 from reconfig_insmc.core.friction import nominal_friction
 from reconfig_insmc.core.plant import Plant
+
+
+def _insmc(m):
+    """The INSMC gains of module ``m`` of an arm description."""
+    return INSMCGains.from_params(m.gains["insmc"])
+
+
+def _smc(m):
+    """The SMC gains of module ``m`` of an arm description."""
+    return SMCGains.from_params(m.gains["smc"])
 
 
 def test_vgsta_gains_with_the_derivation_notes_numbers():
@@ -66,7 +77,7 @@ def _one_module(cfg_a):
     # carries (sigma1 - sigma2) eps1 dy_r(0) with this reference already moving, below the
     # torque limit (the identity holds only for the unclipped command)
     gains = dataclasses.replace(
-        m.insmc,
+        _insmc(m),
         epsilon1=50.0,
         uncertainty_bound_nm=0.0,
         rho_n=(0.0,) * 4,
@@ -80,7 +91,7 @@ def _one_module(cfg_a):
         harmonic_drive=hd,
         friction=fr,
         nominal=nominal,
-        insmc=gains,
+        gains={**m.gains, "insmc": gains.to_params()},
         link_inertia=m.link_inertia,
     )
     h = 2e-5
@@ -101,7 +112,7 @@ def test_closed_loop_s2_dynamics_are_the_super_twisting_form(cfg_a):
     """
     cfg, mod, h = _one_module(cfg_a)
     plant = Plant(cfg, constrained=False)
-    ctrl = INSMCController(mod.nominal, mod.insmc, h)
+    ctrl = INSMCController(mod.nominal, _insmc(mod), h)
     gam, b = mod.gear_ratio, mod.nominal.b
 
     def yr(t):
@@ -134,19 +145,19 @@ def test_closed_loop_s2_dynamics_are_the_super_twisting_form(cfg_a):
 
 def test_smc_switches_by_twice_its_gain(cfg_a):
     m = cfg_a.modules[0]
-    c = SMCController(m.nominal, m.smc, 1e-3)
+    c = SMCController(m.nominal, _smc(m), 1e-3)
     ref = JointReference(0.1, 0.0, 0.0)
     th = 100 * 0.1
     u_pos = c.step(ModuleMeasurement(0.1, 0.0, th + 1e-9, 0.0), ref, 0.0)  # s > 0
     c.reset()
     u_neg = c.step(ModuleMeasurement(0.1, 0.0, th - 1e-9, 0.0), ref, 0.0)  # s < 0
     # the equivalent-control part is continuous: the jump is the switching gain, twice
-    assert u_neg - u_pos == pytest.approx(2 * m.smc.gain_nm, rel=1e-4)
+    assert u_neg - u_pos == pytest.approx(2 * _smc(m).gain_nm, rel=1e-4)
 
 
 def test_insmc_paper_initialization_starts_on_its_surfaces(cfg_a):
     m = cfg_a.modules[0]
-    g = dataclasses.replace(m.insmc, initialization="paper")
+    g = dataclasses.replace(_insmc(m), initialization="paper")
     c = INSMCController(m.nominal, g, 1e-3)
     c.step(ModuleMeasurement(0.1, 0.0, 100 * 0.11, 3.0), JointReference(0.1, 0.02, 0.0), 0.0)
     assert c.terms["s1"] == 0.0 and c.terms["s2"] == 0.0  # z1(0) = -e1(0), z2(0) = -e2(0)
@@ -159,7 +170,7 @@ def test_insmc_converging_initialization_starts_off_s2_by_the_held_offset(cfg_a)
     That is the constant which the paper's z2(0) = -e2(0) would hold on s2 = 0 (docs/model.md).
     """
     m = cfg_a.modules[0]
-    g = m.insmc
+    g = _insmc(m)
     assert g.initialization == "converging"  # the shipped default
     c = INSMCController(m.nominal, g, 1e-3)
     c.step(ModuleMeasurement(0.1, 0.0, 100 * 0.11, 3.0), JointReference(0.1, 0.02, 0.0), 0.0)
@@ -177,7 +188,7 @@ def test_insmc_converging_initialization_starts_off_s2_by_the_held_offset(cfg_a)
 def test_unknown_initialization_is_refused(cfg_a):
     m = cfg_a.modules[0]
     with pytest.raises(ValueError, match="initialization"):
-        INSMCController(m.nominal, dataclasses.replace(m.insmc, initialization="zero"), 1e-3)
+        INSMCController(m.nominal, dataclasses.replace(_insmc(m), initialization="zero"), 1e-3)
 
 
 def _single_joint_run(
@@ -197,7 +208,7 @@ def _single_joint_run(
     q0 = -0.6
     plant.consistent_initial_state([q0], [0.0])
     theta0 = plant.motor_state()[0][0] / m.gear_ratio
-    g = dataclasses.replace(m.insmc, initialization=initialization)
+    g = dataclasses.replace(_insmc(m), initialization=initialization)
     ctrl = INSMCController(m.nominal, g, h)
     base = theta0 - e0
 
@@ -245,7 +256,7 @@ def test_insmc_converges_while_tracking_a_moving_reference(cfg_a):
 @pytest.mark.parametrize("cls", [INSMCController, SMCController])
 def test_non_finite_input_is_refused_by_name(cfg_a, cls):
     m = cfg_a.modules[0]
-    c = cls(m.nominal, m.insmc if cls is INSMCController else m.smc, 1e-3)
+    c = cls(m.nominal, _insmc(m) if cls is INSMCController else _smc(m), 1e-3)
     with pytest.raises(MeasurementError, match="dtheta_m"):
         c.step(ModuleMeasurement(0.0, 0.0, 0.0, float("nan")), JointReference(0.0, 0.0, 0.0), 0.0)
     assert c.last_u == 0.0
@@ -253,7 +264,7 @@ def test_non_finite_input_is_refused_by_name(cfg_a, cls):
 
 def test_command_is_limited_and_reported(cfg_a):
     m = cfg_a.modules[0]
-    c = SMCController(m.nominal, m.smc, 1e-3)
+    c = SMCController(m.nominal, _smc(m), 1e-3)
     u = c.step(ModuleMeasurement(-0.5, 0.0, -100 * 0.5, 0.0), JointReference(0.0, 0.0, 1e4), 0.0)
     assert u == m.nominal.torque_limit
     assert c.events and c.events[0].kind == "command_saturated"
@@ -263,7 +274,7 @@ def test_command_is_limited_and_reported(cfg_a):
 def test_command_limit_is_numpys_clip_on_both_sides(cfg_a, cls):
     """The limit clips like ``np.clip`` at +-torque_limit and keeps a command within it."""
     m = cfg_a.modules[0]
-    c = cls(m.nominal, m.insmc if cls is INSMCController else m.smc, 1e-3)
+    c = cls(m.nominal, _insmc(m) if cls is INSMCController else _smc(m), 1e-3)
     lim = m.nominal.torque_limit
     for u in (-1e3 * lim, -lim * (1 + 1e-12), -lim, -0.3 * lim, -0.0, 0.0, 0.7 * lim, lim,
               5 * lim):
@@ -295,7 +306,7 @@ def test_controller_module_stays_light():
 def test_finite_inputs_whose_sum_overflows_are_accepted(cfg_a, cls):
     """The finite check sums the inputs first: a sum that overflows is checked one by one."""
     m = cfg_a.modules[0]
-    c = cls(m.nominal, m.insmc if cls is INSMCController else m.smc, 1e-3)
+    c = cls(m.nominal, _insmc(m) if cls is INSMCController else _smc(m), 1e-3)
     big = 1.5e308
     c.step(ModuleMeasurement(big, big, 0.0, 0.0), JointReference(big, 0.0, 0.0), 0.0)
     assert math.isfinite(c.last_u)
@@ -306,7 +317,7 @@ def test_finite_inputs_whose_sum_overflows_are_accepted(cfg_a, cls):
 def test_the_terms_are_named_as_the_step_computed_them(cfg_a):
     """``terms`` names each value of the step: s2 = e2 + z2, u_raw = u0 + u1 + u2, {} before."""
     m = cfg_a.modules[0]
-    c = INSMCController(m.nominal, m.insmc, 1e-3)
+    c = INSMCController(m.nominal, _insmc(m), 1e-3)
     assert c.terms == {}
     gam = m.nominal.gear_ratio
     c.step(ModuleMeasurement(0.01, 0.0, 0.02 * gam, 0.1 * gam), JointReference(0, 0, 0), 0.0)
@@ -319,7 +330,7 @@ def test_the_terms_are_named_as_the_step_computed_them(cfg_a):
     assert T["u_raw"] == T["u0"] + T["u1"] + T["u2"]
     assert T["u0"] == T["fhat"] + T["u01"] + T["yu0"]
     # the terms that those sums cannot tell apart, each from its own law (eqs. 24, 29, 33)
-    g, fr = m.insmc, m.nominal.friction
+    g, fr = _insmc(m), m.nominal.friction
     dtheta = (0.2 * gam) / gam  # the step's own theta rate
     assert T["fhat"] == nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
     assert T["u01"] == -g.uncertainty_bound_nm * sat(T["s2"] / g.epsilon_boundary)
@@ -334,7 +345,7 @@ def test_the_terms_are_named_as_the_step_computed_them(cfg_a):
 def test_the_smc_terms_are_named_as_the_step_computed_them(cfg_a):
     """The SMC terms: s = de + lam e, f_hat of eq. (24), u_raw their sum (derivation note)."""
     m = cfg_a.modules[0]
-    c = SMCController(m.nominal, m.smc, 1e-3)
+    c = SMCController(m.nominal, _smc(m), 1e-3)
     assert c.terms == {}
     gam, fr = m.nominal.gear_ratio, m.nominal.friction
     c.step(ModuleMeasurement(0.01, 0.0, 0.03 * gam, 0.2 * gam), JointReference(0, 0.1, 0.5), 0.0)
@@ -342,10 +353,10 @@ def test_the_smc_terms_are_named_as_the_step_computed_them(cfg_a):
     assert list(T) == list(SMCController.TERM_NAMES) and len(T) == 6
     dtheta = (0.2 * gam) / gam
     assert T["e1"] == pytest.approx(0.03, abs=1e-15)
-    assert T["s"] == T["de1"] + m.smc.lam * T["e1"]
+    assert T["s"] == T["de1"] + _smc(m).lam * T["e1"]
     assert T["fhat"] == nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
     binv = m.nominal.rotor_inertia * gam
     assert T["u_raw"] == (
-        T["fhat"] + T["tau_fc_hat"] / gam + binv * (0.5 - m.smc.lam * T["de1"])
-        - m.smc.gain_nm * math.copysign(1.0, T["s"])
+        T["fhat"] + T["tau_fc_hat"] / gam + binv * (0.5 - _smc(m).lam * T["de1"])
+        - _smc(m).gain_nm * math.copysign(1.0, T["s"])
     )

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 
+from reconfig_insmc.core.controllers import INSMCGains, SMCGains
 from reconfig_insmc.analysis.experiments import (
     HELD_OFFSET_FRACTION,
     HELD_OFFSET_MIN_RAD,
@@ -23,8 +24,7 @@ from reconfig_insmc.analysis.experiments import (
     sliding_thresholds,
     torque_estimate_errors,
     vgsta_bound,
-    with_insmc_gains,
-    with_smc_gain,
+    with_gains,
 )
 from reconfig_insmc.core.config import load_arm_config
 from reconfig_insmc.core.controllers import INSMCController, JointReference, ModuleMeasurement
@@ -34,12 +34,22 @@ from reconfig_insmc.core.trajectory import ReferenceGenerator
 from test_controllers import _one_module
 
 
+def _insmc(m):
+    """The INSMC gains of module ``m`` of an arm description."""
+    return INSMCGains.from_params(m.gains["insmc"])
+
+
+def _smc(m):
+    """The SMC gains of module ``m`` of an arm description."""
+    return SMCGains.from_params(m.gains["smc"])
+
+
 @pytest.fixture(scope="module")
 def results():
     out = {}
     for name in ("a", "b"):
         cfg = load_arm_config(name)
-        paper = with_insmc_gains(cfg, initialization="paper")
+        paper = with_gains(cfg, "insmc", initialization="paper")
         runs = (("smc", cfg), ("insmc", cfg), ("insmc_paper", paper))
         for label, c in runs:
             kind = label.split("_")[0]
@@ -102,8 +112,8 @@ def test_smc_slides_at_its_shipped_gains(results, cfg):
     ratios = sliding_ratio(c, arrays)
     assert all(r <= 1.0 for r in ratios), ratios
     # one grid step below the threshold the shoulder does not slide (the threshold is real)
-    below = [k for k in SMC_GAIN_GRID if k < 0.99 * c.modules[0].smc.gain_nm][-1]
-    low = with_smc_gain(c, below)
+    below = [k for k in SMC_GAIN_GRID if k < 0.99 * _smc(c.modules[0]).gain_nm][-1]
+    low = with_gains(c, "smc", gain_nm=below)
     arr, _, _ = simulate(low, "smc", 10.0)
     assert sliding_ratio(low, arr)[0] > 1.0
 
@@ -122,7 +132,7 @@ def test_sliding_ratio_is_the_controllers_own_surface(cfg_a):
     s = np.array(s)
     h = cfg_a.simulation.control_period
     for i, m in enumerate(cfg_a.modules):
-        expect = np.sqrt(np.mean(s[:, i] ** 2)) / (m.nominal.b * m.smc.gain_nm * h)
+        expect = np.sqrt(np.mean(s[:, i] ** 2)) / (m.nominal.b * _smc(m).gain_nm * h)
         assert sliding_ratio(cfg_a, arrays)[i] == pytest.approx(expect, rel=1e-9)
 
 
@@ -146,7 +156,7 @@ def test_shipped_gains_follow_their_stated_rules():
         cfg = load_arm_config(name)
         h = cfg.simulation.control_period
         for m in cfg.modules:
-            g = m.insmc
+            g = _insmc(m)
             assert h * g.sigma1 * g.epsilon1 == pytest.approx(0.2)  # the discrete s1 filter
             assert g.sigma2 == pytest.approx(cfg.task.omega / g.epsilon1)  # equal lag terms
             assert g.sigma1 > 0.55  # above the largest reference speed of A, B and C3
@@ -154,8 +164,8 @@ def test_shipped_gains_follow_their_stated_rules():
             assert g.adaptation_gain[:3] == pytest.approx((gamma,) * 3, rel=0.01)
             assert g.adaptation_gain[3] == 0.0
             assert g.initialization == "converging"
-            assert m.smc.lam == pytest.approx(g.k1 - g.k2)
-            assert any(m.smc.gain_nm == pytest.approx(k, rel=1e-3) for k in SMC_GAIN_GRID)
+            assert _smc(m).lam == pytest.approx(g.k1 - g.k2)
+            assert any(_smc(m).gain_nm == pytest.approx(k, rel=1e-3) for k in SMC_GAIN_GRID)
 
 
 def test_reference_speed_stays_below_sigma1():
@@ -164,7 +174,7 @@ def test_reference_speed_stays_below_sigma1():
         cfg = load_arm_config(name)
         ref = ReferenceGenerator(cfg)
         top = max(np.max(np.abs(ref(t)[1])) for t in np.arange(0.0, 10.0, 0.01))
-        assert top < cfg.modules[0].insmc.sigma1 / 3
+        assert top < _insmc(cfg.modules[0]).sigma1 / 3
 
 
 def test_constraint_jacobian_against_finite_differences(cfg_b):
@@ -343,7 +353,7 @@ def test_replayed_perturbation_is_the_known_disturbance(cfg_a):
     """
     cfg, mod, h = _one_module(cfg_a)
     plant = Plant(cfg, constrained=False)
-    ctrl = INSMCController(mod.nominal, mod.insmc, h)
+    ctrl = INSMCController(mod.nominal, _insmc(mod), h)
     gam, b = mod.gear_ratio, mod.nominal.b
     plant.set_state([0.0], [0.3], [0.0], [gam * 0.3 + 0.2])
     keys = ("t", "q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u")
@@ -381,7 +391,7 @@ def test_friction_estimates_are_the_adaptive_term_the_controller_applies(cfg_a):
     """
     from reconfig_insmc.core.friction import friction_regressor
 
-    cfg = with_insmc_gains(cfg_a, rho_n=(0.0,) * 4)
+    cfg = with_gains(cfg_a, "insmc", rho_n=(0.0,) * 4)
     loop = ClosedLoop(cfg, "insmc")
     keys = ("q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u")
     rows, yu0 = [], []

@@ -8,8 +8,10 @@ import pytest
 import yaml
 
 from conftest import ROOT
+from reconfig_insmc.core.controllers import INSMCGains, SMCGains
 from reconfig_insmc.core.config import ConfigError, load_arm_config
-from reconfig_insmc.core.controllers import JointReference, ModuleMeasurement, make_controller
+from reconfig_insmc.core.controllers import JointReference, ModuleMeasurement, INSMCController
+from reconfig_insmc.core.simulation import module_law
 from reconfig_insmc.core.module_params import (
     ParameterError,
     controller_from_parameters,
@@ -18,13 +20,23 @@ from reconfig_insmc.core.module_params import (
 )
 
 
+def _insmc(m):
+    """The INSMC gains of module ``m`` of an arm description."""
+    return INSMCGains.from_params(m.gains["insmc"])
+
+
+def _smc(m):
+    """The SMC gains of module ``m`` of an arm description."""
+    return SMCGains.from_params(m.gains["smc"])
+
+
 @pytest.mark.parametrize("kind", ["insmc", "smc"])
 def test_parameters_round_trip_to_the_same_commands(cfg_b, kind):
     for i, m in enumerate(cfg_b.modules):
         p = module_parameters(m, i, kind, 1e-3)
         assert set(p) <= set(parameter_defaults())
         a = controller_from_parameters(p)
-        b = make_controller(kind, m.nominal, m.insmc, m.smc, 1e-3)
+        b = module_law(m, kind, 1e-3)
         for k in range(50):
             meas = ModuleMeasurement(
                 0.1 + 1e-4 * k, 0.2, 100 * (0.1 + 1.2e-4 * k), 21.0 + math.sin(k)
@@ -38,7 +50,7 @@ def test_a_missing_parameter_is_named(cfg_a):
     p["insmc.k1"] = float("nan")
     with pytest.raises(ParameterError, match="insmc.k1"):
         controller_from_parameters(p)
-    p = module_parameters(cfg_a.modules[0], 0, "pid", 1e-3)
+    p = module_parameters(cfg_a.modules[0], 0, "nosuchlaw", 1e-3)
     with pytest.raises(ParameterError, match="controller"):
         controller_from_parameters(p)
 
@@ -58,8 +70,8 @@ def test_initialization_flows_through_the_parameters(cfg_a):
     p = module_parameters(m, 0, "insmc", 1e-3)
     assert p["insmc.initialization"] == "converging"
     paper = dict(p, **{"insmc.initialization": "paper"})
-    direct = make_controller(
-        "insmc", m.nominal, dataclasses.replace(m.insmc, initialization="paper"), m.smc, 1e-3
+    direct = INSMCController(
+        m.nominal, dataclasses.replace(_insmc(m), initialization="paper"), 1e-3
     )
     expect = []
     for k in range(30):
@@ -93,7 +105,7 @@ def test_gains_per_module_type_reach_each_module_node(cfg_b):
     assert shoulder["smc.gain_nm"] != elbow["smc.gain_nm"]
     assert shoulder["insmc.adaptation_gain"] != elbow["insmc.adaptation_gain"]
     for m in cfg_b.modules:
-        assert p[m.type_name]["smc.gain_nm"] == m.smc.gain_nm
+        assert p[m.type_name]["smc.gain_nm"] == _smc(m).gain_nm
 
 
 def _gains_copy(tmp_path, edit):
@@ -115,7 +127,7 @@ def test_module_types_override_order(tmp_path):
         g["module_types"]["hd17_elbow"]["insmc"]["k3"] = 6.0
 
     cfg = load_arm_config(_gains_copy(tmp_path, edit))
-    assert [m.insmc.k3 for m in cfg.modules] == [4.0, 6.0]
+    assert [_insmc(m).k3 for m in cfg.modules] == [4.0, 6.0]
 
 
 @pytest.mark.parametrize(
@@ -127,8 +139,8 @@ def test_module_types_override_order(tmp_path):
             "module_types.hd25_shoulder.smc.gain_nm",
         ),
         (
-            lambda g: g["module_types"]["hd17_elbow"].update(pid={"kp": 1.0}),
-            "module_types.hd17_elbow.pid",
+            lambda g: g["module_types"]["hd17_elbow"].update(lqr={"kp": 1.0}),
+            "module_types.hd17_elbow.lqr",
         ),
         (lambda g: g["insmc"].update(initialization="zero"), "insmc.initialization"),
     ],

@@ -60,7 +60,7 @@ def test_draws_stay_in_their_interval_and_leave_the_controllers_nominal(cfg_a, s
         drawn, values = mc.draw_plant(cfg_a, mc.sample_seed(7, i), spread)
         assert [m.name for m in drawn.modules] == [m.name for m in cfg_a.modules]
         for m0, m in zip(cfg_a.modules, drawn.modules):
-            assert m.nominal == m0.nominal and m.insmc == m0.insmc and m.smc == m0.smc
+            assert m.nominal == m0.nominal and m.gains == m0.gains
             assert m.torque_limit == m0.torque_limit and m.gear_ratio == m0.gear_ratio
             for key, true in TRUE_VALUES.items():
                 x = values[f"{m.name}.{key}"]
@@ -92,7 +92,9 @@ def test_sample_seeds_depend_on_seed_and_sample_only():
 
 
 def test_rows_are_the_plain_simulation_of_each_controller_at_spread_zero(cfg_a):
-    res = mc.run_montecarlo(cfg_a, 1, spread=0.0, seed=3, jobs=1, duration=0.2)
+    res = mc.run_montecarlo(
+        cfg_a, 1, spread=0.0, seed=3, jobs=1, duration=0.2, controllers=("smc", "insmc")
+    )
     rows = res["rows"]
     assert [(r["sample"], r["controller"]) for r in rows] == [(0, "smc"), (0, "insmc")]
     for r in rows:
@@ -147,7 +149,7 @@ def test_paired_fraction_counts_an_aborted_run_as_worse(cfg_a):
 
 def test_summary_is_the_same_bytes_with_one_or_two_jobs(tmp_path):
     args = ["--config", "a", "--samples", "3", "--spread", "0.3", "--seed", "11"]
-    args += ["--duration", "0.3"]
+    args += ["--duration", "0.3", "--controllers", "smc,insmc"]
     one = _montecarlo(tmp_path / "j1", *args, "--jobs", "1")
     two = _montecarlo(tmp_path / "j2", *args, "--jobs", "2")
     assert one.returncode == 0, one.stderr
@@ -207,7 +209,8 @@ def _overloading_config(tmp_path: Path) -> Path:
 def test_an_aborted_sample_is_a_row_with_its_event(tmp_path):
     path = _overloading_config(tmp_path)
     r = _montecarlo(
-        tmp_path / "out", "--config", str(path), "--samples", "2", "--duration", "0.2"
+        tmp_path / "out", "--config", str(path), "--samples", "2", "--duration", "0.2",
+        "--controllers", "smc,insmc",
     )
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr
@@ -277,7 +280,14 @@ def test_both_controllers_run_on_the_plant_of_their_row(cfg_a, monkeypatch):
     monkeypatch.setattr(mc, "simulate", recording)
     calls = []
     res = mc.run_montecarlo(
-        cfg_a, 2, spread=0.2, seed=4, jobs=1, duration=0.01, progress=lambda *a: calls.append(a)
+        cfg_a,
+        2,
+        spread=0.2,
+        seed=4,
+        jobs=1,
+        duration=0.01,
+        progress=lambda *a: calls.append(a),
+        controllers=("smc", "insmc"),
     )
     assert [c[:2] for c in calls] == [(0, 4), (1, 4), (2, 4), (3, 4), (4, 4)]
     assert calls[-1][2] == pytest.approx(4 * 0.01) == res["sim_s"]

@@ -17,13 +17,20 @@ from typing import Callable
 import numpy as np
 
 from reconfig_insmc.core.config import ArmConfig, load_arm_config
+from reconfig_insmc.core.registry import law_names
 from reconfig_insmc.core.metrics import compute_metrics
 from reconfig_insmc.core.simulation import load_timeseries, save_timeseries, simulate
 
 EXPERIMENT_CONFIGS = ("a", "b")
-EXPERIMENT_CONTROLLERS = ("smc", "insmc")
-#: in-process variants run next to the four experiments: name -> (controller, INSMC gain changes)
+#: in-process variants run next to the experiments: name -> (law, changes to that law's gains)
 VARIANTS = {"insmc_paper": ("insmc", {"initialization": "paper"})}
+
+
+def experiment_controllers() -> tuple[str, ...]:
+    """Return the laws the experiments and the Monte-Carlo run: every installed law."""
+    return law_names()
+
+
 #: a held offset counts as removed when |mean motor-side error| < this x |initial error| ...
 HELD_OFFSET_FRACTION = 0.3
 #: ... on every joint whose initial motor-side error is above this (rad)
@@ -112,21 +119,15 @@ def load_run(out: Path) -> dict:
     return {"arrays": arrays, "meta": meta, "metrics": metrics}
 
 
-def with_insmc_gains(cfg: ArmConfig, **changes) -> ArmConfig:
-    """Return ``cfg`` with ``changes`` applied to every module's INSMC gains."""
-    mods = tuple(
-        dataclasses.replace(m, insmc=dataclasses.replace(m.insmc, **changes)) for m in cfg.modules
-    )
-    return dataclasses.replace(cfg, modules=mods)
+def with_gains(cfg: ArmConfig, law: str, **changes) -> ArmConfig:
+    """Return ``cfg`` with ``changes`` (by parameter name) to every module's gains of ``law``."""
+    from reconfig_insmc.core.registry import check_law_gains
 
-
-def with_smc_gain(cfg: ArmConfig, gain_nm: float) -> ArmConfig:
-    """Return ``cfg`` with the SMC switching gain K of every module set to ``gain_nm``."""
-    mods = tuple(
-        dataclasses.replace(m, smc=dataclasses.replace(m.smc, gain_nm=gain_nm))
-        for m in cfg.modules
-    )
-    return dataclasses.replace(cfg, modules=mods)
+    mods = []
+    for m in cfg.modules:
+        g = check_law_gains(law, {**m.gains[law], **changes})
+        mods.append(dataclasses.replace(m, gains={**m.gains, law: g}))
+    return dataclasses.replace(cfg, modules=tuple(mods))
 
 
 # --------------------------------------------------------------------------- the constraint tie
@@ -390,8 +391,8 @@ def friction_estimates(cfg: ArmConfig, arrays: dict) -> dict:
     from reconfig_insmc.core.controllers import INSMCController, JointReference, ModuleMeasurement
 
     h = cfg.simulation.control_period
-    ctrls = [INSMCController(m.nominal, m.insmc, h) for m in cfg.modules]
-    gam = np.array([m.insmc.adaptation_gain[:3] for m in cfg.modules])
+    ctrls = [INSMCController(m.nominal, m.gains["insmc"], h) for m in cfg.modules]
+    gam = np.array([m.gains["insmc"]["adaptation_gain"][:3] for m in cfg.modules])
     cols = [arrays[k] for k in ("q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref")]
     t = arrays["t"]
     est = np.empty((len(t), cfg.n, 3))
@@ -435,18 +436,19 @@ def vgsta_bound(cfg: ArmConfig, replay: dict, s2_level: float = 1e-3) -> list[di
     over epsilon2 (rho_v = zeta1 = phi = 1), and the torque kappa1 b^-1 |s2|^(1/2) at
     |s2| = ``s2_level`` rad/s, against the shipped kappa1 and the torque limit.
     """
-    from reconfig_insmc.core.controllers import VGSTAGains, vgsta_gains
+    from reconfig_insmc.core.controllers import INSMCGains, VGSTAGains, vgsta_gains
 
     h = cfg.simulation.control_period
     d = replay["perturbation"]
     skip = min(len(d) - 2, int(round(1.0 / h)))
     out = []
     for i, m in enumerate(cfg.modules):
+        g = INSMCGains.from_params(m.gains["insmc"])
         di = d[skip:, i]
         dd = np.diff(di) / h
         zeta2 = 2.0 * float(np.percentile(np.abs(dd), 99))
         k1 = min(
-            vgsta_gains(VGSTAGains(1.0, e2, 1.0, zeta2, 1.0, m.insmc.vgsta.kappa3))[0]
+            vgsta_gains(VGSTAGains(1.0, e2, 1.0, zeta2, 1.0, g.vgsta.kappa3))[0]
             for e2 in np.geomspace(0.05, 50.0, 400)
         )
         binv = 1.0 / m.nominal.b
@@ -457,7 +459,7 @@ def vgsta_bound(cfg: ArmConfig, replay: dict, s2_level: float = 1e-3) -> list[di
                 "ddot_rms": float(np.sqrt(np.mean(dd**2))),
                 "zeta2_needed": zeta2,
                 "kappa1_needed": float(k1),
-                "kappa1_shipped": float(vgsta_gains(m.insmc.vgsta)[0]),
+                "kappa1_shipped": float(vgsta_gains(g.vgsta)[0]),
                 "torque_at_level_nm": float(k1 * binv * np.sqrt(s2_level)),
                 "torque_limit_nm": m.nominal.torque_limit,
             }
@@ -629,9 +631,12 @@ def run_experiments(
     run_one: Callable[[str, str, Path], dict],
     configs=EXPERIMENT_CONFIGS,
     progress: Callable[[str], None] | None = None,
+    controllers: tuple[str, ...] | None = None,
 ) -> dict:
     """
-    Run the four experiments, ``run_one(config, controller, run_dir)`` -> run, then the report.
+    Run the experiments, ``run_one(config, controller, run_dir)`` -> run, then the report.
+
+    ``controllers``: the laws (default: every installed law); smc and insmc must be among them.
 
     The variants of VARIANTS run in-process (``out/<cfg>_<variant>``) whatever the backend.
     """
@@ -642,7 +647,8 @@ def run_experiments(
         cfg = load_arm_config(c)
         cfgs[cfg.name] = cfg
         runs[cfg.name] = {
-            ctrl: run_one(c, ctrl, out / f"{cfg.name}_{ctrl}") for ctrl in EXPERIMENT_CONTROLLERS
+            ctrl: run_one(c, ctrl, out / f"{cfg.name}_{ctrl}")
+            for ctrl in (controllers or experiment_controllers())
         }
         duration = runs[cfg.name]["insmc"]["metrics"]["duration_s"]
         variants[cfg.name] = {}
@@ -650,7 +656,7 @@ def run_experiments(
             if progress:
                 progress(f"simulating configuration {cfg.name} with {name} in-process")
             d = out / f"{cfg.name}_{name}"
-            vcfg = with_insmc_gains(cfg, **changes)
+            vcfg = with_gains(cfg, ctrl, **changes)
             simulate_to(d, vcfg, ctrl, duration, extra={"variant": name})
             variants[cfg.name][name] = load_run(d)
     return make_report(out, runs, variants, cfgs)
@@ -661,8 +667,9 @@ def report_inprocess(
     duration: float,
     configs=EXPERIMENT_CONFIGS,
     progress: Callable[[str], None] | None = None,
+    controllers: tuple[str, ...] | None = None,
 ) -> dict:
-    """Run the four experiments with the in-process reference simulation, then the report."""
+    """Run the experiments with the in-process reference simulation, then the report."""
 
     def one(c: str, ctrl: str, d: Path) -> dict:
         cfg = load_arm_config(c)
@@ -671,7 +678,7 @@ def report_inprocess(
         simulate_to(d, cfg, ctrl, duration)
         return load_run(d)
 
-    return run_experiments(out, one, configs, progress)
+    return run_experiments(out, one, configs, progress, controllers)
 
 
 # --------------------------------------------------------------------------- SMC's K
@@ -694,8 +701,9 @@ def sliding_ratio(cfg: ArmConfig, arrays: dict) -> list[float]:
     h = cfg.simulation.control_period
     out = []
     for i, m in enumerate(cfg.modules):
-        s = de[:, i] + m.smc.lam * e[:, i]
-        out.append(float(np.sqrt(np.mean(s**2)) / (m.nominal.b * m.smc.gain_nm * h)))
+        lam, gain = m.gains["smc"]["lambda"], m.gains["smc"]["gain_nm"]
+        s = de[:, i] + lam * e[:, i]
+        out.append(float(np.sqrt(np.mean(s**2)) / (m.nominal.b * gain * h)))
     return out
 
 
@@ -735,7 +743,7 @@ def smc_gain_sweep(
     rows = []
     for k in gains:
         for c in configs:
-            cfg = with_smc_gain(load_arm_config(c), k)
+            cfg = with_gains(load_arm_config(c), "smc", gain_nm=k)
             if progress:
                 progress(f"{cfg.name} SMC K={k:g} N m")
             arrays, events, _ = simulate(cfg, "smc", duration)

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconfig_insmc.core.config import ArmConfig, ConfigError, load_arm_config
-from reconfig_insmc.core.controllers import CONTROLLERS, make_controller
 from reconfig_insmc.core.plant import PlantEvent, SimulationAborted
+from reconfig_insmc.core.registry import build_law, law_names
 from reconfig_insmc.core.simulation import ClosedLoop
 
 #: the motor-side error (rad) below which a restarted module counts as recovered
@@ -88,10 +88,13 @@ def restart_after_hold(
     k = 0
     for k in range(steps):
         t, meas, refs = loop.observe(k)
+        if k == 0:
+            loop.reset_laws(meas, refs, t)
         if k == k_back and restart_kind is not None:
-            loop.controllers[module] = make_controller(
-                restart_kind, spec.nominal, spec.insmc, spec.smc, loop.h
+            law = loop.controllers[module] = build_law(
+                restart_kind, spec.nominal, spec.gains[restart_kind], loop.h
             )
+            law.reset(meas[module], refs[module], t, held)
         u = []
         for i, (c, m, r) in enumerate(zip(loop.controllers, meas, refs)):
             if i == module and k_lost <= k < k_back:
@@ -129,7 +132,7 @@ def sweep(
     k_lost = int(round(start_s / h))
     while k_lost + hold + after <= steps_total:
         row = {"t_lost_s": k_lost * h}
-        for law in CONTROLLERS:
+        for law in law_names():
             r = restart_after_hold(cfg, "insmc", module, k_lost, k_lost + hold, law,
                                    k_lost + hold + after)
             ok = len(r.error) > r.k_back  # not aborted during the hold
@@ -161,12 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     name = cfg.modules[args.module].name
     print(f"{cfg.name}: {name} held {args.hold:g} s, then restarted with each law "
           f"(INSMC before); outcome {args.after:g} s later")
-    print("| fault at (s) | error at restart (rad) | " + " | ".join(CONTROLLERS) + " |")
-    print("|---|---|" + "---|" * len(CONTROLLERS))
+    laws = law_names()
+    print("| fault at (s) | error at restart (rad) | " + " | ".join(laws) + " |")
+    print("|---|---|" + "---|" * len(laws))
     for r in rows:
         print(f"| {r['t_lost_s']:.2f} | {r['error_at_restart_rad']:.4f} | "
-              + " | ".join(r[law] for law in CONTROLLERS) + " |")
-    for law in CONTROLLERS:
+              + " | ".join(r[law] for law in laws) + " |")
+    for law in laws:
         outcomes = ("recovered", "not recovered", "aborted")
         counts = {o: sum(r[law] == o for r in rows) for o in outcomes}
         print(f"{law}: " + ", ".join(f"{v} {k}" for k, v in counts.items()) + f" of {len(rows)}")

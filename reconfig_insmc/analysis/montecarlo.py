@@ -30,7 +30,8 @@ from typing import Callable
 
 import numpy as np
 
-from reconfig_insmc.analysis.experiments import EXPERIMENT_CONTROLLERS, metrics_for
+from reconfig_insmc.analysis.experiments import experiment_controllers, metrics_for
+from reconfig_insmc.core.registry import law_names
 from reconfig_insmc.core.config import ArmConfig, ModuleSpec
 from reconfig_insmc.core.simulation import simulate
 
@@ -233,9 +234,10 @@ def run_montecarlo(
     jobs: int | None = None,
     duration: float | None = None,
     progress: Callable[[int, int, float], None] | None = None,
+    controllers: tuple[str, ...] | None = None,
 ) -> dict:
     """
-    Run SMC and INSMC on each of ``samples`` drawn plants.
+    Run each law of ``controllers`` (default: every installed law) on ``samples`` drawn plants.
 
     Returns {"rows", "summary", "cfg", "wall_time_s", "cpu_time_s", "sim_s", "jobs"}; the rows
     are sorted by sample and controller (``cpu_time_s``: this process and its finished workers).
@@ -248,13 +250,20 @@ def run_montecarlo(
         raise MonteCarloError(f"spread must be >= 0 and < 1, got {spread!r}")
     if not (isinstance(seed, int) and seed >= 0):
         raise MonteCarloError(f"seed must be a whole number >= 0, got {seed!r}")
+    laws = tuple(controllers) if controllers else experiment_controllers()
+    unknown = [c for c in laws if c not in law_names()]
+    if unknown or len(set(laws)) != len(laws):
+        raise MonteCarloError(
+            f"controllers must be distinct installed laws ({', '.join(law_names())}), "
+            f"got {', '.join(laws)}"
+        )
     duration = cfg.simulation.duration if duration is None else float(duration)
     jobs = default_jobs() if jobs is None else int(jobs)
     tasks = []
     for i in range(samples):
         s = sample_seed(seed, i)
         plant, params = draw_plant(cfg, s, spread)
-        tasks += [(i, c, s, plant, duration, params) for c in EXPERIMENT_CONTROLLERS]
+        tasks += [(i, c, s, plant, duration, params) for c in laws]
     jobs = max(1, min(jobs, len(tasks)))
     rows, sim_s = [], 0.0
     t0, cpu0 = time.perf_counter(), _cpu_time()
@@ -277,9 +286,11 @@ def run_montecarlo(
             for row in pool.imap_unordered(run_sample, tasks, chunksize=1):
                 done(row)
     wall, cpu = time.perf_counter() - t0, _cpu_time() - cpu0
-    order = {c: k for k, c in enumerate(EXPERIMENT_CONTROLLERS)}
+    order = {c: k for k, c in enumerate(laws)}
     rows.sort(key=lambda r: (r["sample"], order[r["controller"]]))
-    summary = summarize(cfg, rows, samples=samples, spread=spread, seed=seed, duration=duration)
+    summary = summarize(
+        cfg, rows, samples=samples, spread=spread, seed=seed, duration=duration, laws=laws
+    )
     return {
         "rows": rows,
         "summary": summary,
@@ -303,46 +314,57 @@ def _quantiles(values: list[float]) -> dict:
     }
 
 
-def metric_names(rows: list[dict], cfg: ArmConfig | None = None) -> list[str]:
+def metric_names(
+    rows: list[dict], cfg: ArmConfig | None = None, law: str = "smc"
+) -> list[str]:
     """
     Return every metric column, in first-seen order.
 
     With ``cfg``, the columns of the metrics of two control steps of it come first, so that the
     columns are the same when every run aborted.
     """
-    names = list(_template_names(cfg)) if cfg is not None else []
+    names = list(_template_names(cfg, law)) if cfg is not None else []
     return list(dict.fromkeys(names + [k for r in rows for k in r["metrics"]]))
 
 
-def _template_names(cfg: ArmConfig) -> list[str]:
+def _template_names(cfg: ArmConfig, law: str = "smc") -> list[str]:
     """Return the metric columns of two control steps of ``cfg`` (none if it cannot start)."""
     h = cfg.simulation.control_period
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
-            arrays, _, counters = simulate(cfg, "smc", 2 * h)
+            arrays, _, counters = simulate(cfg, law, 2 * h)
             steps = counters["control_steps"]
             if not steps:
                 return []
-            return list(flatten_metrics(metrics_for(cfg, "smc", arrays, [], steps * h)))
+            return list(flatten_metrics(metrics_for(cfg, law, arrays, [], steps * h)))
     except Exception:  # a plant that cannot even start: the rows name the columns
         return []
 
 
 def summarize(
-    cfg: ArmConfig, rows: list[dict], *, samples: int, spread: float, seed: int, duration: float
+    cfg: ArmConfig,
+    rows: list[dict],
+    *,
+    samples: int,
+    spread: float,
+    seed: int,
+    duration: float,
+    laws: tuple[str, ...] | None = None,
 ) -> dict:
     """
     Build the summary.json document: no wall times, no timestamps, only what the seed decides.
 
     ``paired.insmc_better_fraction[metric]``: over the samples where at least one controller
     completed the run, the fraction where INSMC's |value| is strictly lower than SMC's, a
-    completed run counting as better than an aborted one.
+    completed run counting as better than an aborted one (the paper's comparison: when both
+    ran). ``laws``: the laws in the rows, in their order (default: as they first appear).
     """
-    names = metric_names(rows, cfg)
+    laws = tuple(laws) if laws else tuple(dict.fromkeys(r["controller"] for r in rows))
+    names = metric_names(rows, cfg, laws[0] if laws else "smc")
     by = {(r["sample"], r["controller"]): r for r in rows}
     controllers = {}
-    for c in EXPERIMENT_CONTROLLERS:
+    for c in laws:
         mine = [r for r in rows if r["controller"] == c]
         aborted: dict = {}
         events: dict = {}
@@ -364,7 +386,7 @@ def summarize(
     better = {k: 0 for k in names}
     compared = {k: 0 for k in names}
     counted = 0
-    for i in range(samples):
+    for i in range(samples if {"smc", "insmc"} <= set(laws) else 0):
         sm, ins = by[(i, "smc")]["metrics"], by[(i, "insmc")]["metrics"]
         if by[(i, "smc")]["aborted"] and by[(i, "insmc")]["aborted"]:
             continue
@@ -459,8 +481,10 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    color = {"smc": "tab:red", "insmc": "tab:blue"}
-    label = {"smc": "SMC", "insmc": "INSMC"}
+    laws = list(summary["controllers"])
+    palette = ("tab:red", "tab:green", "tab:purple", "tab:blue", "tab:orange", "tab:brown")
+    color = {c: palette[i % len(palette)] for i, c in enumerate(laws)}
+    label = {c: c.upper() for c in laws}
     joints = summary["joints"]
     panels = [
         ("end-effector RMS error (mm)", [("", "end_effector.rms_error_m")], 1e3),
@@ -479,13 +503,13 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
     for ax, (title, groups, scale) in zip(axes, panels):
         ticks, ticklabels, notes, drawn = [], [], [], []
         for g, (gname, key) in enumerate(groups):
-            for c_i, c in enumerate(EXPERIMENT_CONTROLLERS):
+            for c_i, c in enumerate(laws):
                 vals = [
                     r["metrics"][key] * scale
                     for r in rows
                     if r["controller"] == c and key in r["metrics"]
                 ]
-                x = 3 * g + c_i
+                x = (len(laws) + 1) * g + c_i
                 drawn += vals
                 if vals:
                     ax.boxplot(
@@ -512,7 +536,7 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
             if f is not None:
                 notes.append((gname + ": " if gname else "") + f"{100 * f:.0f} %")
         ax.set_xticks(ticks, ticklabels, fontsize=8)
-        ax.set_xlim(-0.8, 3 * len(groups) - 1.2)
+        ax.set_xlim(-0.8, (len(laws) + 1) * len(groups) - 1.2)
         if drawn and min(drawn) > 0 and max(drawn) > 20 * min(drawn):
             ax.set_yscale("log")
             plain = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}")
@@ -525,7 +549,7 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
             ax.set_xlabel("INSMC lower on the same plant: " + ", ".join(notes), fontsize=9)
     ctrl = summary["controllers"]
     aborted = ", ".join(
-        f"{label[c]} {ctrl[c]['runs'] - ctrl[c]['completed']}" for c in EXPERIMENT_CONTROLLERS
+        f"{label[c]} {ctrl[c]['runs'] - ctrl[c]['completed']}" for c in laws
     )
     fig.suptitle(
         f"Configuration {summary['config']}: {summary['samples']} plants drawn "
@@ -568,17 +592,18 @@ def format_summary(result: dict) -> str:
     keys = ["end_effector.rms_error_m"]
     keys += [f"joints.{j}.torque_tv_nm_per_s" for j in s["joints"]]
     keys += ["constraint.force_rms_n"]
+    laws = list(s["controllers"])
     lines = [
-        f"configuration {s['config']}: {s['samples']} samples x 2 controllers, spread "
+        f"configuration {s['config']}: {s['samples']} samples x {len(laws)} controllers, spread "
         f"{s['spread']:g}, seed {s['seed']}, {s['duration_s']:g} s each"
     ]
-    for c in EXPERIMENT_CONTROLLERS:
+    for c in laws:
         cs = s["controllers"][c]
         ab = ", ".join(f"{k} x{v}" for k, v in cs["aborted"].items()) or "none"
         lines.append(f"  {c.upper()}: {cs['completed']}/{cs['runs']} completed (aborted: {ab})")
     for k in keys:
         parts = []
-        for c in EXPERIMENT_CONTROLLERS:
+        for c in laws:
             q = s["controllers"][c]["metrics"].get(k)
             if q and q["median"] is not None:
                 parts.append(f"{c.upper()} {q['median']:.3g} [{q['p5']:.3g}, {q['p95']:.3g}]")

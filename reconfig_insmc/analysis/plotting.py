@@ -11,8 +11,26 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
-CTRL_STYLE = {"smc": dict(color="tab:red", lw=0.8), "insmc": dict(color="tab:blue", lw=1.0)}
-CTRL_LABEL = {"smc": "SMC", "insmc": "INSMC"}
+_STYLE = {"smc": dict(color="tab:red", lw=0.8), "insmc": dict(color="tab:blue", lw=1.0)}
+_MORE = ("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:olive", "tab:cyan")
+
+
+class _Styles(dict):
+    """A law's line style: the paper's two as in its figures, any other law a colour of its own."""
+
+    def __missing__(self, law: str) -> dict:
+        style = dict(color=_MORE[(len(self) - len(_STYLE)) % len(_MORE)], lw=0.8)
+        self[law] = style
+        return style
+
+
+class _Labels(dict):
+    def __missing__(self, law: str) -> str:
+        return law.upper()
+
+
+CTRL_STYLE = _Styles(_STYLE)
+CTRL_LABEL = _Labels()
 
 
 def _joint_names(run: dict) -> list[str]:

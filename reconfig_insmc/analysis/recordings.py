@@ -514,13 +514,15 @@ def plot_mcap(path: PathLike, out_dir: PathLike) -> Dict[str, Any]:
 
     Returns the metrics. Raises ``ValueError`` (see :func:`arrays_from_mcap`).
     """
-    from reconfig_insmc.analysis.plotting import CTRL_LABEL, constraint_figure, error_torque_figure
+    import re
+
+    from reconfig_insmc.analysis.plotting import constraint_figure, error_torque_figure
 
     arrays, meta, events = arrays_from_mcap(path)
-    if str(meta["controller"]) not in CTRL_LABEL:
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", str(meta["controller"])):
         raise ValueError(
             f"{resolve_input(path)}: run description: controller {meta['controller']!r} is "
-            f"not one of {', '.join(CTRL_LABEL)}"
+            "not the name of a law"
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

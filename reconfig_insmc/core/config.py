@@ -19,16 +19,10 @@ from typing import Any
 
 import yaml
 
-from reconfig_insmc.core.controllers import (
-    INITIALIZATIONS,
-    INSMCGains,
-    NominalModel,
-    SMCGains,
-    VGSTAGains,
-)
+from reconfig_insmc.core import registry
 from reconfig_insmc.core.friction import FrictionParams
 from reconfig_insmc.core.harmonic_drive import HarmonicDriveParams
-from reconfig_insmc.core.module_params import INSMC_SCALARS, INSMC_VECTORS
+from reconfig_insmc.core.law import GainError, NominalModel
 
 BUILTIN = {
     "a": "config_a.yaml",
@@ -120,8 +114,14 @@ class ModuleSpec:
     friction: FrictionParams
     torque_limit: float
     nominal: NominalModel
-    insmc: INSMCGains
-    smc: SMCGains
+    #: the validated gains of every installed law, by law name, then by dotted parameter name
+    gains: dict = field(hash=False)
+    #: the law this module runs whatever the run's choice (``modules[i].law``); "": the run's
+    law: str = ""
+
+    def law_for(self, run_law: str) -> str:
+        """Return the law the module runs in a run of ``run_law``: its own, if it names one."""
+        return self.law or run_law
 
 
 @dataclass(frozen=True)
@@ -413,7 +413,7 @@ _KEYS_ARM = (
     "simulation",
     "controller",
 )
-_KEYS_MODULE = ("name", "type", "mount", "controller")
+_KEYS_MODULE = ("name", "type", "mount", "controller", "law")
 _KEYS_MOUNT = ("xyz_m", "rpy_rad")
 _KEYS_EE = ("xyz_m",)
 _KEYS_CONSTRAINT = (
@@ -470,10 +470,6 @@ _KEYS_NOMINAL = (
     "friction",
     "torque_limit_nm",
 )
-_KEYS_GAINS = ("insmc", "smc", "module_types")
-_KEYS_INSMC = (*INSMC_SCALARS, *INSMC_VECTORS, "vgsta", "initialization")
-_KEYS_VGSTA = ("rho_v", "epsilon2", "zeta1", "zeta2", "phi", "kappa3")
-_KEYS_SMC = ("lambda", "gain_nm")
 
 
 def _hd(n: _Node, gamma: float, with_ripple: bool) -> HarmonicDriveParams:
@@ -507,47 +503,20 @@ def _friction(n: _Node, true_model: bool) -> FrictionParams:
     )
 
 
-def _insmc(n: _Node) -> INSMCGains:
-    n.known(_KEYS_INSMC)
-    v = n.node("vgsta").known(_KEYS_VGSTA)
-    g = INSMCGains(
-        k1=n.float("k1", positive=True),
-        k2=n.float("k2", nonneg=True),
-        sigma1=n.float("sigma1", positive=True),
-        sigma2=n.float("sigma2", nonneg=True),
-        epsilon1=n.float("epsilon1", positive=True),
-        k3=n.float("k3", nonneg=True),
-        epsilon_s=n.float("epsilon_s", positive=True),
-        uncertainty_bound_nm=n.float("uncertainty_bound_nm", nonneg=True),
-        rho_n=n.floats("rho_n", 4, nonneg=True),  # type: ignore[arg-type]
-        epsilon_boundary=n.float("epsilon_boundary", positive=True),
-        epsilon_pn=n.floats("epsilon_pn", 4, positive=True),  # type: ignore[arg-type]
-        adaptation_gain=n.floats("adaptation_gain", 4, nonneg=True),  # type: ignore[arg-type]
-        vgsta=VGSTAGains(
-            rho_v=v.float("rho_v", positive=True),
-            epsilon2=v.float("epsilon2", positive=True),
-            zeta1=v.float("zeta1", nonneg=True),
-            zeta2=v.float("zeta2", nonneg=True),
-            phi=v.float("phi", positive=True),
-            kappa3=v.float("kappa3", positive=True),
-        ),
-        initialization=n.str("initialization", "converging"),
-    )
-    if g.initialization not in INITIALIZATIONS:
-        raise n.err(
-            "initialization",
-            f"must be one of {', '.join(INITIALIZATIONS)}, got {g.initialization!r}",
-        )
-    if g.k2 >= g.k1:
-        raise n.err(
-            "k2", f"must be smaller than k1 ({g.k1:g}): k1 - k2 sets the tracking bandwidth"
-        )
-    return g
+def _law_gains(n: _Node, law: str, complete: bool) -> dict:
+    """Return the validated gains of ``law`` in the mapping ``n`` (its section ``law``)."""
+    given = n.node(law).data if n.has(law) else {}
+    try:
+        return registry.check_law_gains(law, given, complete)
+    except GainError as exc:
+        raise n.err(f"{law}.{exc.key}", exc.problem) from None
 
 
-def _smc(n: _Node) -> SMCGains:
-    n.known(_KEYS_SMC)
-    return SMCGains(lam=n.float("lambda", positive=True), gain_nm=n.float("gain_nm", nonneg=True))
+def _laws(n: _Node) -> tuple[str, ...]:
+    """Return the installed laws, after rejecting a section of ``n`` that names none of them."""
+    names = registry.law_names()
+    n.known(names)
+    return names
 
 
 def _merge(base: dict, override: dict) -> dict:
@@ -575,36 +544,49 @@ def _gains(
     path: Path,
     type_name: str = "",
     known_types: tuple[str, ...] = (),
-) -> tuple[INSMCGains, SMCGains]:
+) -> dict:
     """
-    Return the module's gains: the shared ones, then ``module_types.<type>``, then its own.
+    Return the module's gains of every installed law: shared, ``module_types.<type>``, its own.
 
     ``module_types`` of the gains file sets gains per module type (for every arm that uses the
-    type); a module's own ``controller:`` overrides come last. An error in an overridden value
-    names where that value was set.
+    type); a module's own ``controller:`` overrides come last. A law with a section in the
+    shared gains must give all its parameters there; a law without one runs with its declared
+    defaults, changed by the overrides. An error in an overridden value names where that value
+    was set.
     """
     override = entry.node("controller").data if entry.has("controller") else {}
     gpath = Path(gains.get("__path__", path))
     base = {k: v for k, v in gains.items() if k not in ("__path__", "module_types")}
     per_type = _Node(gpath, gains.get("module_types", {}), _dotted(gains_key, "module_types"))
     per_type.known(known_types)  # a misspelt type must not be ignored
-    typed = per_type.node(type_name).known(_KEYS_GAINS[:2]).data if per_type.has(type_name) else {}
+    typed = {}
+    if per_type.has(type_name):
+        tn = per_type.node(type_name)
+        _laws(tn)
+        typed = tn.data
+    if override:
+        _laws(entry.node("controller"))
     # the shared gains are a complete set of their own (the fallback of a type without an
     # entry): a bad shared value is an error even where a type overrides it
-    bn = _Node(gpath, base, gains_key).known(_KEYS_GAINS[:2])
-    _insmc(bn.node("insmc")), _smc(bn.node("smc"))
+    bn = _Node(gpath, base, gains_key)
+    names = _laws(bn)
+    for law in names:
+        if bn.has(law):
+            _law_gains(bn, law, complete=True)
     g = _merge(_merge(base, typed), override)
     gn = _Node(gpath, g, gains_key)
-    try:
-        gn.known(_KEYS_GAINS[:2])
-        return _insmc(gn.node("insmc")), _smc(gn.node("smc"))
-    except ConfigError as exc:
-        rel = exc.key[len(gains_key) + 1:] if gains_key else exc.key
-        if _in_override(override, rel):
-            raise entry.err(f"controller.{rel}", exc.problem) from None
-        if _in_override(typed, rel):
-            raise per_type.err(f"{type_name}.{rel}", exc.problem) from None
-        raise
+    out = {}
+    for law in names:
+        try:
+            out[law] = _law_gains(gn, law, complete=bn.has(law))
+        except ConfigError as exc:
+            rel = exc.key[len(gains_key) + 1:] if gains_key else exc.key
+            if _in_override(override, rel):
+                raise entry.err(f"controller.{rel}", exc.problem) from None
+            if _in_override(typed, rel):
+                raise per_type.err(f"{type_name}.{rel}", exc.problem) from None
+            raise
+    return out
 
 
 def _dotted(prefix: str, name: str) -> str:
@@ -647,7 +629,12 @@ def _module(
         torque_limit=nom.float("torque_limit_nm", positive=True),
     )
     # per module type (module_types.<type> of the gains), then per module (modules[i].controller)
-    insmc, smc = _gains(entry, gains, gains_key, path, type_name, tuple(map(str, types)))
+    gains_by_law = _gains(entry, gains, gains_key, path, type_name, tuple(map(str, types)))
+    law = entry.raw("law", "")
+    if law != "" and law not in gains_by_law:
+        raise entry.err(
+            "law", f"unknown controller {law!r}; installed: {', '.join(gains_by_law)}"
+        )
     return ModuleSpec(
         name=name,
         type_name=type_name,
@@ -666,8 +653,8 @@ def _module(
         friction=_friction(t.node("friction"), true_model=True),
         torque_limit=t.node("motor").known(_KEYS_MOTOR).float("torque_limit_nm", positive=True),
         nominal=nominal,
-        insmc=insmc,
-        smc=smc,
+        gains=gains_by_law,
+        law=law,
     )
 
 

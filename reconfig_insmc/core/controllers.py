@@ -15,29 +15,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, Mapping
 
-from reconfig_insmc.core.friction import FrictionParams, friction_regressor, nominal_friction, sgn
+from reconfig_insmc.core.friction import friction_regressor, nominal_friction, sgn
 from reconfig_insmc.core.harmonic_drive import HALF_PI, HarmonicDriveParams, wave_generator_offset
+from reconfig_insmc.core.law import (  # noqa: F401 (the names a law sees, re-exported)
+    ControllerEvent,
+    DecentralizedLaw,
+    GainError,
+    JointReference,
+    MeasurementError,
+    ModuleMeasurement,
+    NominalModel,
+    Param,
+    check_finite,
+)
 
 
 # --------------------------------------------------------------------------- parameters
-@dataclass(frozen=True)
-class NominalModel:
-    """What a module's controller believes about its own module."""
-
-    rotor_inertia: float  # I_m (kg m^2)
-    gear_ratio: float  # gamma (-)
-    harmonic_drive: HarmonicDriveParams
-    friction: FrictionParams  # true sign, no position term
-    torque_limit: float  # N m (motor side)
-
-    @property
-    def b(self) -> float:
-        """Input gain b = 1/(I_m gamma) of eq. (4) (1/(kg m^2))."""
-        return 1.0 / (self.rotor_inertia * self.gear_ratio)
-
-
 @dataclass(frozen=True)
 class VGSTAGains:
     """Design constants of the variable-gain super-twisting term (eq. 33, 36)."""
@@ -69,6 +64,38 @@ class INSMCGains:
     vgsta: VGSTAGains
     initialization: str = "converging"  # z(0): "converging" (D13) or "paper" (eq. 8, 10)
 
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> "INSMCGains":
+        """Return the gains of :attr:`INSMCController.PARAMETERS`' validated values."""
+        return cls(
+            **{k: float(p[k]) for k in INSMC_SCALARS},
+            **{k: tuple(float(x) for x in p[k]) for k in INSMC_VECTORS},  # type: ignore[arg-type]
+            vgsta=VGSTAGains(**{k: float(p[f"vgsta.{k}"]) for k in VGSTA_KEYS}),
+            initialization=str(p["initialization"]),
+        )
+
+    def to_params(self) -> dict:
+        """Return the gains by parameter name (the inverse of :meth:`from_params`)."""
+        p: dict = {k: getattr(self, k) for k in (*INSMC_SCALARS, *INSMC_VECTORS)}
+        p.update({f"vgsta.{k}": getattr(self.vgsta, k) for k in VGSTA_KEYS})
+        p["initialization"] = self.initialization
+        return p
+
+
+INSMC_SCALARS = (
+    "k1",
+    "k2",
+    "sigma1",
+    "sigma2",
+    "epsilon1",
+    "k3",
+    "epsilon_s",
+    "uncertainty_bound_nm",
+    "epsilon_boundary",
+)
+INSMC_VECTORS = ("rho_n", "epsilon_pn", "adaptation_gain")
+VGSTA_KEYS = ("rho_v", "epsilon2", "zeta1", "zeta2", "phi", "kappa3")
+
 
 @dataclass(frozen=True)
 class SMCGains:
@@ -77,32 +104,14 @@ class SMCGains:
     lam: float
     gain_nm: float
 
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> "SMCGains":
+        """Return the gains of :attr:`SMCController.PARAMETERS`' validated values."""
+        return cls(lam=float(p["lambda"]), gain_nm=float(p["gain_nm"]))
 
-class ModuleMeasurement(NamedTuple):
-    """
-    One module's encoders.
-
-    Link angle q (rad) and rate (rad/s), motor angle theta_m (rad, motor side, before the gear)
-    and rate (rad/s). A named tuple, as :class:`JointReference`: immutable like a frozen
-    dataclass, and built in about a third of its time (a loop builds one a module and step).
-    """
-
-    q: float
-    dq: float
-    theta_m: float
-    dtheta_m: float
-
-
-class JointReference(NamedTuple):
-    """The module's own reference y_r (rad), dy_r/dt (rad/s), d2y_r/dt2 (rad/s^2)."""
-
-    position: float
-    velocity: float
-    acceleration: float
-
-
-class MeasurementError(ValueError):
-    """A measurement or reference the controller cannot use (non-finite, wrong size)."""
+    def to_params(self) -> dict:
+        """Return the gains by parameter name."""
+        return {"lambda": self.lam, "gain_nm": self.gain_nm}
 
 
 # --------------------------------------------------------------------------- small laws
@@ -142,13 +151,6 @@ def vgsta_phi(s: float, kappa3: float) -> tuple[float, float]:
     return phi1, phi2
 
 
-@dataclass
-class ControllerEvent:
-    t: float
-    kind: str
-    detail: str
-
-
 def torque_estimate_clamped(
     dtheta: float, tau_w: float, p: HarmonicDriveParams, margin: float = 1e-3
 ) -> tuple[float, bool]:
@@ -166,62 +168,22 @@ def torque_estimate_clamped(
     return math.tan(arg) / p.c_f, True
 
 
-def _check_finite(meas: ModuleMeasurement, ref: JointReference, t: float) -> None:
-    """Raise MeasurementError naming every non-finite input (one sum when all are finite)."""
-    vals = (
-        meas.q,
-        meas.dq,
-        meas.theta_m,
-        meas.dtheta_m,
-        ref.position,
-        ref.velocity,
-        ref.acceleration,
-        t,
-    )
-    if math.isfinite(sum(vals)):  # all finite (a sum that overflows is checked one by one)
-        return
-    names = (
-        "q",
-        "dq",
-        "theta_m",
-        "dtheta_m",
-        "ref.position",
-        "ref.velocity",
-        "ref.acceleration",
-        "t",
-    )
-    bad = [n for n, v in zip(names, vals) if not math.isfinite(v)]
-    if bad:
-        raise MeasurementError(f"non-finite input: {', '.join(bad)}")
+class _Base(DecentralizedLaw):
+    """The model-based laws' common part: eq. (2)'s torque estimate, the torque limit."""
 
-
-class _Base:
-    kind = "base"
-    TERM_NAMES: tuple[str, ...] = ()  # the names of :attr:`terms`, in the order a step keeps them
-
-    def __init__(self, nominal: NominalModel, period: float):
-        if not (period > 0 and math.isfinite(period)):
-            raise ValueError(f"control period must be positive, got {period!r}")
-        self.nominal = nominal
-        self.h = float(period)
-        self.events: list[ControllerEvent] = []
-        self.reset()
-
-    def reset(self) -> None:
-        self.last_u = 0.0
-        self.saturated = False
-        self._term_values: tuple[float, ...] = ()
+    def __init__(self, nominal: NominalModel, gains: Mapping[str, Any], period: float):
+        super().__init__(nominal, gains, period)
         self._hd_out = False
-        self._sat_on = False
 
-    @property
-    def terms(self) -> dict[str, float]:
-        """
-        Return the last step's terms by name (errors in rad, rad/s; torques in N m), {} before one.
-
-        A step keeps their values as a tuple; the dict is built only when asked for.
-        """
-        return dict(zip(self.TERM_NAMES, self._term_values))
+    def reset(
+        self,
+        meas: ModuleMeasurement | None = None,
+        ref: JointReference | None = None,
+        t: float | None = None,
+        held_torque: float | None = None,
+    ) -> None:
+        super().reset(meas, ref, t, held_torque)  # type: ignore[arg-type]
+        self._hd_out = False
 
     def _tau_hat(self, meas: ModuleMeasurement, theta: float, t: float) -> float:
         tau, out = torque_estimate_clamped(
@@ -239,18 +201,7 @@ class _Base:
         self._hd_out = out
         return tau
 
-    def _limit(self, u: float, t: float) -> float:
-        lim = self.nominal.torque_limit
-        self.saturated = abs(u) > lim
-        if self.saturated and not self._sat_on:
-            self.events.append(
-                ControllerEvent(
-                    t, "command_saturated", f"command {u:.4g} N m clipped to +-{lim:g} N m"
-                )
-            )
-        self._sat_on = self.saturated
-        u = u if u < lim else lim  # min(lim, u), then max(-lim, u): the builtins cost more here
-        return u if u > -lim else -lim
+    _limit = DecentralizedLaw.limit
 
 
 INITIALIZATIONS = ("converging", "paper")
@@ -290,18 +241,67 @@ class INSMCController(_Base):
         "tau_fc_hat", "reach", "st_prop", "st_int", "u_raw",
     )
 
-    def __init__(self, nominal: NominalModel, gains: INSMCGains, period: float):
-        if gains.initialization not in INITIALIZATIONS:
+    _POS, _NONNEG = dict(low=0.0, low_open=True), dict(low=0.0)
+    PARAMETERS = (
+        Param("k1", "1/s", 60.0, "first-block proportional gain (eq. 17)", **_POS),
+        Param("k2", "1/s", 5.0, "z2 integrator gain (eq. 22); below k1", **_NONNEG),
+        Param("sigma1", "rad/s", 2.0, "sigmoid amplitude of y_r2 (eq. 17); > max |dy_r|", **_POS),
+        Param("sigma2", "rad/s", 0.01, "sigmoid amplitude of the z2 integrator (eq. 22)",
+              **_NONNEG),
+        Param("epsilon1", "1/rad", 100.0, "sigmoid slope tanh(epsilon1 s1) (eq. 17)", **_POS),
+        Param("k3", "rad/s^2", 5.0, "reaching gain (eq. 29)", **_NONNEG),
+        Param("epsilon_s", "rad/s", 0.05, "boundary layer of the reaching sat (eq. 30)", **_POS),
+        Param("uncertainty_bound_nm", "N m", 0.02,
+              "rho_f: bound on the non-parametric friction error (eq. 28)", **_NONNEG),
+        Param("rho_n", "N m per unit of Y_n", (0.004, 0.005, 0.003, 0.0),
+              "bounds on the friction parameter errors (eq. 27)", length=4, **_NONNEG),
+        Param("epsilon_boundary", "rad/s", 0.05, "boundary layer of u0^1 (eq. 28)", **_POS),
+        Param("epsilon_pn", "rad/s per unit of Y_n", (0.05, 0.05, 0.05, 0.05),
+              "boundary layers of u0^3 (eq. 27)", length=4, **_POS),
+        Param("adaptation_gain", "N m s/(rad unit of Y_n^2)", (1e-3, 1e-3, 1e-3, 0.0),
+              "Gamma, adaptation gains of u0^2 (eq. 28)", length=4, **_NONNEG),
+        Param("vgsta.rho_v", "-", 1.0, "VGSTA design constant rho (eq. 36)", **_POS),
+        Param("vgsta.epsilon2", "-", 1.0, "VGSTA design constant epsilon (eq. 36)", **_POS),
+        Param("vgsta.zeta1", "-", 1.0, "VGSTA perturbation bound zeta1 (eq. 32)", **_NONNEG),
+        Param("vgsta.zeta2", "-", 1.0, "VGSTA perturbation bound zeta2 (eq. 32)", **_NONNEG),
+        Param("vgsta.phi", "-", 1.0, "VGSTA margin phi in kappa1 (eq. 36)", **_POS),
+        Param("vgsta.kappa3", "-", 1.0, "VGSTA linear term kappa3 (eq. 33)", **_POS),
+        Param("initialization", "-", "converging",
+              "z(0): converging (docs/model.md, D13) or paper (eq. 8, 10)",
+              choices=("converging", "paper"), absent="paper"),
+    )
+    del _POS, _NONNEG
+
+    @classmethod
+    def check_gains(cls, gains: dict) -> None:
+        """k2 < k1: k1 - k2 sets the tracking bandwidth (eq. 22)."""
+        if gains["k2"] >= gains["k1"]:
+            raise GainError(
+                "k2",
+                f"must be smaller than k1 ({gains['k1']:g}): k1 - k2 sets the tracking bandwidth",
+            )
+
+    def __init__(
+        self, nominal: NominalModel, gains: Mapping[str, Any] | INSMCGains, period: float
+    ):
+        """``gains``: by parameter name (:attr:`PARAMETERS`), or as :class:`INSMCGains`."""
+        if isinstance(gains, INSMCGains):
+            g, gains = gains, gains.to_params()
+        else:
+            g = INSMCGains.from_params(gains)
+        if g.initialization not in INITIALIZATIONS:
             raise ValueError(
                 f"initialization must be one of {', '.join(INITIALIZATIONS)}, "
-                f"got {gains.initialization!r}"
+                f"got {g.initialization!r}"
             )
-        self.g = gains
-        self.kappa1, self.kappa2 = vgsta_gains(gains.vgsta)
-        super().__init__(nominal, period)
+        self.g = g
+        self.kappa1, self.kappa2 = vgsta_gains(g.vgsta)
+        super().__init__(nominal, gains, period)
+        self.reset()
 
-    def reset(self) -> None:
-        super().reset()
+    def reset(self, meas=None, ref=None, t=None, held_torque=None) -> None:
+        """Clear the integral states; z(0) is set at the first step after (D13, eq. 8)."""
+        super().reset(meas, ref, t, held_torque)
         self.started = False
         self.z1 = 0.0
         self.z2 = 0.0
@@ -309,7 +309,7 @@ class INSMCController(_Base):
         self.v = 0.0  # integral of kappa2 phi2 (eq. 35)
 
     def step(self, meas: ModuleMeasurement, ref: JointReference, t: float) -> float:
-        _check_finite(meas, ref, t)
+        check_finite(meas, ref, t)
         g, nom, h = self.g, self.nominal, self.h
         gamma = nom.gear_ratio
         binv = nom.rotor_inertia * gamma  # 1/b
@@ -375,12 +375,23 @@ class SMCController(_Base):
     kind = "smc"
     TERM_NAMES = ("e1", "de1", "s", "fhat", "tau_fc_hat", "u_raw")
 
-    def __init__(self, nominal: NominalModel, gains: SMCGains, period: float):
-        self.g = gains
-        super().__init__(nominal, period)
+    PARAMETERS = (
+        Param("lambda", "1/s", 55.0, "surface slope: s = de/dt + lambda e", low=0.0,
+              low_open=True),
+        Param("gain_nm", "N m", 0.05, "switching gain K of -K sgn(s)", low=0.0),
+    )
+
+    def __init__(self, nominal: NominalModel, gains: Mapping[str, Any] | SMCGains, period: float):
+        """``gains``: by parameter name (:attr:`PARAMETERS`), or as :class:`SMCGains`."""
+        if isinstance(gains, SMCGains):
+            self.g, gains = gains, gains.to_params()
+        else:
+            self.g = SMCGains.from_params(gains)
+        super().__init__(nominal, gains, period)
+        self.reset()
 
     def step(self, meas: ModuleMeasurement, ref: JointReference, t: float) -> float:
-        _check_finite(meas, ref, t)
+        check_finite(meas, ref, t)
         nom, g = self.nominal, self.g
         gamma = nom.gear_ratio
         binv = nom.rotor_inertia * gamma
@@ -399,17 +410,3 @@ class SMCController(_Base):
         self._term_values = (e, de, s, fhat, tau_hat, u_raw)
         self.last_u = u
         return u
-
-
-CONTROLLERS = ("insmc", "smc")
-
-
-def make_controller(
-    kind: str, nominal: NominalModel, insmc: INSMCGains, smc: SMCGains, period: float
-):
-    """Build the controller named ``kind`` ('insmc' or 'smc')."""
-    if kind == "insmc":
-        return INSMCController(nominal, insmc, period)
-    if kind == "smc":
-        return SMCController(nominal, smc, period)
-    raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLERS)}")

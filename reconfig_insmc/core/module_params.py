@@ -2,25 +2,21 @@
 A module controller's ROS parameters: what the module node knows about itself.
 
 The nominal model and the gains are flat ROS parameters (``nominal.k_f0_nm_per_rad``,
-``insmc.k1``, ...). :func:`module_parameters` builds them from an arm description (the runner
-writes them to a ``--params-file``); :func:`controller_from_parameters` turns them back into the
-core's controller. No ROS and no YAML here, so the module node stays light.
+``<law>.<gain>``: ``insmc.k1``, ``pid.kp``, ...), the gains from each installed law's declared
+:attr:`~reconfig_insmc.core.law.DecentralizedLaw.PARAMETERS`. :func:`module_parameters` builds
+them from an arm description (the runner writes them to a ``--params-file``);
+:func:`controller_from_parameters` turns them back into the law ``controller`` names. No ROS and
+no YAML here, so the module node stays light.
 """
 
 from __future__ import annotations
 
 import math
 
-from reconfig_insmc.core.controllers import (
-    INITIALIZATIONS,
-    INSMCGains,
-    NominalModel,
-    SMCGains,
-    VGSTAGains,
-    make_controller,
-)
+from reconfig_insmc.core import registry
 from reconfig_insmc.core.friction import FrictionParams
 from reconfig_insmc.core.harmonic_drive import HarmonicDriveParams
+from reconfig_insmc.core.law import GainError, NominalModel, Param
 
 NOMINAL_KEYS = (
     "rotor_inertia_kgm2",
@@ -35,38 +31,41 @@ NOMINAL_KEYS = (
     "f_tau_s2_per_rad2",
     "torque_limit_nm",
 )
-INSMC_SCALARS = (
-    "k1",
-    "k2",
-    "sigma1",
-    "sigma2",
-    "epsilon1",
-    "k3",
-    "epsilon_s",
-    "uncertainty_bound_nm",
-    "epsilon_boundary",
-)
-INSMC_VECTORS = ("rho_n", "epsilon_pn", "adaptation_gain")
-#: ``insmc.initialization``: how the integral states start (docs/model.md, D13). A recording
-#: made before this parameter existed announces none: its nodes ran the paper's z(0) = -e(0).
-INSMC_INITIALIZATION = "insmc.initialization"
-LEGACY_INITIALIZATION = "paper"
-VGSTA_KEYS = ("rho_v", "epsilon2", "zeta1", "zeta2", "phi", "kappa3")
 
 
 class ParameterError(ValueError):
     """A module parameter is missing or invalid: the message names it."""
 
 
+def law_parameters() -> dict[str, Param]:
+    """Return every installed law's declared parameters by ROS name (``<law>.<name>``)."""
+    out = {}
+    for law in registry.law_names():
+        for p in registry.law_class(law).PARAMETERS:
+            out[f"{law}.{p.name}"] = p
+    return out
+
+
+def _ros_value(p: Param, v):
+    if p.length:
+        return [float(x) for x in v]
+    return str(v) if p.choices else float(v)
+
+
 def module_parameters(module, index: int, controller: str, control_period: float) -> dict:
-    """Flat ROS parameters of one module (a :class:`config.ModuleSpec`)."""
+    """
+    Flat ROS parameters of one module (a :class:`config.ModuleSpec`).
+
+    ``controller``: the run's law; the module's own ``law`` of the arm description wins. The
+    gains of every installed law are written, so a recording holds them all.
+    """
     n = module.nominal
     hd, fr = n.harmonic_drive, n.friction
     p = {
         "module": module.name,
         "type": module.type_name,
         "index": int(index),
-        "controller": controller,
+        "controller": module.law_for(controller),
         "control_period_s": float(control_period),
         "mount.xyz_m": [float(x) for x in module.mount_xyz],
         "mount.rpy_rad": [float(x) for x in module.mount_rpy],
@@ -82,16 +81,10 @@ def module_parameters(module, index: int, controller: str, control_period: float
         "nominal.f_tau_s2_per_rad2": fr.f_tau,
         "nominal.torque_limit_nm": n.torque_limit,
     }
-    g = module.insmc
-    for k in INSMC_SCALARS:
-        p[f"insmc.{k}"] = float(getattr(g, k))
-    for k in INSMC_VECTORS:
-        p[f"insmc.{k}"] = [float(x) for x in getattr(g, k)]
-    for k in VGSTA_KEYS:
-        p[f"insmc.vgsta.{k}"] = float(getattr(g.vgsta, k))
-    p[INSMC_INITIALIZATION] = str(g.initialization)
-    p["smc.lambda"] = float(module.smc.lam)
-    p["smc.gain_nm"] = float(module.smc.gain_nm)
+    for law in registry.law_names():
+        declared = {q.name: q for q in registry.law_class(law).PARAMETERS}
+        for name, v in module.gains[law].items():
+            p[f"{law}.{name}"] = _ros_value(declared[name], v)
     return p
 
 
@@ -109,15 +102,8 @@ def parameter_defaults() -> dict:
     }
     for k in NOMINAL_KEYS:
         d[f"nominal.{k}"] = float("nan")
-    for k in INSMC_SCALARS:
-        d[f"insmc.{k}"] = float("nan")
-    for k in INSMC_VECTORS:
-        d[f"insmc.{k}"] = [float("nan")] * 4
-    for k in VGSTA_KEYS:
-        d[f"insmc.vgsta.{k}"] = float("nan")
-    d[INSMC_INITIALIZATION] = ""  # empty: not given (LEGACY_INITIALIZATION)
-    d["smc.lambda"] = float("nan")
-    d["smc.gain_nm"] = float("nan")
+    for name, p in law_parameters().items():
+        d[name] = p.ros_default()
     return d
 
 
@@ -149,19 +135,14 @@ def _num(p: dict, key: str, positive: bool = False, nonneg: bool = False) -> flo
     return v
 
 
-def _vec4(p: dict, key: str, positive: bool = False) -> tuple[float, float, float, float]:
-    v = p.get(key)
-    if not isinstance(v, (list, tuple)) or len(v) != 4:
-        raise ParameterError(f"parameter {key!r} must be a list of 4 numbers (got {v!r})")
-    out = tuple(_num({key: x}, key, positive=positive, nonneg=not positive) for x in v)
-    return out  # type: ignore[return-value]
-
-
 def controller_from_parameters(p: dict):
-    """Build the module's controller (INSMC or SMC) from its flat parameters."""
+    """Build the module's law (the installed law ``controller`` names) from its parameters."""
     kind = p.get("controller")
-    if kind not in ("insmc", "smc"):
-        raise ParameterError(f"parameter 'controller' must be 'insmc' or 'smc' (got {kind!r})")
+    names = registry.law_names()
+    if kind not in names:
+        raise ParameterError(
+            f"parameter 'controller' must be one of {', '.join(names)} (got {kind!r})"
+        )
     gamma = _num(p, "nominal.gear_ratio", positive=True)
     nominal = NominalModel(
         rotor_inertia=_num(p, "nominal.rotor_inertia_kgm2", positive=True),
@@ -182,23 +163,18 @@ def controller_from_parameters(p: dict):
         torque_limit=_num(p, "nominal.torque_limit_nm", positive=True),
     )
     period = _num(p, "control_period_s", positive=True)
-    if kind == "insmc":
-        init = p.get(INSMC_INITIALIZATION) or LEGACY_INITIALIZATION
-        if init not in INITIALIZATIONS:
-            raise ParameterError(
-                f"parameter {INSMC_INITIALIZATION!r} must be one of "
-                f"{', '.join(INITIALIZATIONS)} (got {init!r})"
-            )
-        g = INSMCGains(
-            **{k: _num(p, f"insmc.{k}", nonneg=True) for k in INSMC_SCALARS},
-            rho_n=_vec4(p, "insmc.rho_n"),
-            epsilon_pn=_vec4(p, "insmc.epsilon_pn", positive=True),
-            adaptation_gain=_vec4(p, "insmc.adaptation_gain"),
-            vgsta=VGSTAGains(**{k: _num(p, f"insmc.vgsta.{k}", nonneg=True) for k in VGSTA_KEYS}),
-            initialization=init,
-        )
-        return make_controller("insmc", nominal, g, None, period)  # type: ignore[arg-type]
-    s = SMCGains(
-        lam=_num(p, "smc.lambda", positive=True), gain_nm=_num(p, "smc.gain_nm", nonneg=True)
-    )
-    return make_controller("smc", nominal, None, s, period)  # type: ignore[arg-type]
+    law = registry.law_class(kind)
+    given = {}
+    for q in law.PARAMETERS:
+        key = f"{kind}.{q.name}"
+        v = p.get(key)
+        if q.choices and v in ("", None) and q.absent is not None:
+            v = q.absent  # a parameter file or recording from before the parameter existed
+        if v is None:
+            raise ParameterError(f"parameter {key!r} is missing")
+        given[q.name] = v
+    try:
+        gains = registry.check_law_gains(kind, given)
+    except GainError as exc:
+        raise ParameterError(f"parameter '{kind}.{exc.key}' {exc.problem}") from None
+    return registry.build_law(kind, nominal, gains, period)

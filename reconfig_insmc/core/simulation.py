@@ -23,8 +23,16 @@ from typing import Callable
 
 import numpy as np
 
-from reconfig_insmc.core.config import ArmConfig
-from reconfig_insmc.core.controllers import JointReference, ModuleMeasurement, make_controller
+from reconfig_insmc.core import registry
+from reconfig_insmc.core.config import ArmConfig, ModuleSpec
+from reconfig_insmc.core.law import (
+    DecentralizedLaw,
+    JointReference,
+    LawFailure,
+    MeasurementError,
+    ModuleMeasurement,
+    checked_torque,
+)
 from reconfig_insmc.core.plant import Plant, PlantEvent, SimulationAborted
 from reconfig_insmc.core.trajectory import KnotReference, ReferenceGenerator
 
@@ -336,15 +344,89 @@ class SimulationCore:
         return row
 
 
+def module_law(m: ModuleSpec, run_law: str, period: float) -> DecentralizedLaw:
+    """Build the law module ``m`` runs in a run of ``run_law`` (its own ``law``, if it has one)."""
+    name = m.law_for(run_law)
+    return registry.build_law(name, m.nominal, m.gains[name], period)
+
+
 class ClosedLoop(SimulationCore):
-    """The closed loop of ``cfg`` with the controller ``kind`` ('insmc' or 'smc') in-process."""
+    """
+    The closed loop of ``cfg`` in-process, each module with the law ``kind`` or its own.
+
+    :meth:`commands` steps every module's law and turns a law that fails (raises, returns no
+    finite float) into a :class:`SimulationAborted` with the event ``controller_failed``, and
+    a step whose processor time exceeds the control period into the event
+    ``controller_overrun``; both name the module and the law.
+    """
 
     def __init__(self, cfg: ArmConfig, kind: str, share_reference: bool = False):
         super().__init__(cfg, share_reference)
         self.kind = kind
-        self.controllers = [
-            make_controller(kind, m.nominal, m.insmc, m.smc, self.h) for m in cfg.modules
-        ]
+        self.controllers = [module_law(m, kind, self.h) for m in cfg.modules]
+        self.law_names = [c.kind for c in self.controllers]
+        self.overruns: list[PlantEvent | None] = [None] * cfg.n
+
+    def reset_laws(self, meas: list[ModuleMeasurement], refs: list[JointReference], t: float):
+        """Start every module's law (:meth:`DecentralizedLaw.reset`) at t (s)."""
+        for i, (c, m, r) in enumerate(zip(self.controllers, meas, refs)):
+            try:
+                c.reset(m, r, t)
+            except Exception as exc:  # a law is the user's code: its failure is an event
+                self._failed(i, t, f"reset raised {type(exc).__name__}: {exc}")
+
+    def _failed(self, i: int, t: float, problem: str):
+        name = self.cfg.modules[i].name
+        ev = PlantEvent(t, "controller_failed", name, f"law {self.law_names[i]!r}: {problem}")
+        self.plant.events.append(ev)
+        raise SimulationAborted(ev)
+
+    def commands(
+        self, meas: list[ModuleMeasurement], refs: list[JointReference], t: float
+    ) -> list[float]:
+        """
+        Return every module's torque (N m) at t (s); raise SimulationAborted if a law fails.
+
+        A step longer than the period in wall time that also took longer in this thread's
+        processor time (a preempted step is no overrun) gives ``controller_overrun``.
+        """
+        out = []
+        clock, h = time.perf_counter, self.h
+        c0 = time.thread_time()
+        w0 = clock()
+        for i, (c, m, r) in enumerate(zip(self.controllers, meas, refs)):
+            try:
+                u = c.step(m, r, t)
+            except MeasurementError:
+                raise
+            except Exception as exc:
+                self._failed(i, t, f"step raised {type(exc).__name__}: {exc}")
+            if u.__class__ is not float or u - u != 0.0:
+                try:
+                    u = checked_torque(self.law_names[i], u)
+                except LawFailure as exc:
+                    self._failed(i, t, exc.problem)
+            w1 = clock()
+            if w1 - w0 > h and time.thread_time() - c0 > h:
+                self._overrun(i, t, w1 - w0)
+            w0 = w1
+            out.append(u)
+        return out
+
+    def _overrun(self, i: int, t: float, took: float) -> None:
+        ev = self.overruns[i]
+        if ev is None:
+            ev = self.overruns[i] = PlantEvent(
+                t,
+                "controller_overrun",
+                self.cfg.modules[i].name,
+                f"law {self.law_names[i]!r}: a step took {took * 1e3:.3g} ms, longer than the "
+                f"control period ({self.h * 1e3:g} ms)",
+            )
+            self.plant.events.append(ev)
+        else:
+            ev.count += 1
+            ev.t_end = t
 
     def events(self) -> list[PlantEvent]:
         ev = list(self.plant.events)
@@ -403,8 +485,10 @@ def simulate(
             if k % ahead == 0:  # the next rows in one go, the same numbers: see simulate's doc
                 loop.track.row(min(k + ahead, steps) - 1)
             t, meas, refs = loop.observe(k)
-            u = [c.step(m, r, t) for c, m, r in zip(loop.controllers, meas, refs)]
             try:
+                if k == 0:
+                    loop.reset_laws(meas, refs, t)
+                u = loop.commands(meas, refs, t)
                 rec.add_row(loop.apply(k, u, meas))
             except SimulationAborted as exc:
                 aborted = exc.event
