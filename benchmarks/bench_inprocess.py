@@ -70,12 +70,12 @@ from reconfig_insmc.core.config import load_arm_config  # noqa: E402
 from reconfig_insmc.core.controllers import (  # noqa: E402
     JointReference,
     ModuleMeasurement,
-    make_controller,
 )
 from reconfig_insmc.core.simulation import (  # noqa: E402
     ReferenceTrack,
     SimulationCore,
     clear_shared_tracks,
+    module_law,
     simulate,
 )
 
@@ -120,7 +120,7 @@ def time_controllers(cfg, controller: str, arrays: dict) -> dict:
     """Step the module controllers on the recorded measurements and references."""
     h = cfg.simulation.control_period
     meas, refs = _recorded_inputs(arrays)
-    ctrls = [make_controller(controller, m.nominal, m.insmc, m.smc, h) for m in cfg.modules]
+    ctrls = [module_law(m, controller, h) for m in cfg.modules]
     ts = [float(t) for t in arrays["t"]]
     out = [None] * len(ts)
     t0 = time.perf_counter()
@@ -408,7 +408,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--duration", type=float, default=10.0, help="sim seconds (default 10)")
     ap.add_argument("--config", default="a", help="--split: a, b, c3, c6 or a path (default a)")
-    ap.add_argument("--controller", default="insmc", choices=("insmc", "smc"))
+    ap.add_argument("--controller", default="insmc", help="an installed law")
     ap.add_argument(
         "--repeat",
         type=int,

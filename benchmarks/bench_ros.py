@@ -383,7 +383,7 @@ def main(argv=None) -> int:
         "--realtime-duration", type=float, default=10.0,
         help="sim seconds of the realtime run (default 10)",
     )
-    ap.add_argument("--controller", default="insmc", choices=("insmc", "smc"))
+    ap.add_argument("--controller", default="insmc", help="an installed law")
     ap.add_argument(
         "--out", type=Path, default=None, help="keep the runs here (default: a temp dir, removed)"
     )

@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     """Run and print the breakdown; return 0."""
     ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("--config", default="a")
-    ap.add_argument("--controller", default="insmc", choices=("insmc", "smc"))
+    ap.add_argument("--controller", default="insmc", help="an installed law")
     ap.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"))
     ap.add_argument("--duration", type=float, default=10.0)
     args = ap.parse_args(argv)

@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--config", default="a", help="a, b, c3, c6 (generated 6-module arm) or a path"
     )
-    ap.add_argument("--controller", default="insmc", choices=("insmc", "smc"))
+    ap.add_argument("--controller", default="insmc", help="an installed law")
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument(

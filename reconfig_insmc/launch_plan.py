@@ -20,11 +20,20 @@ import yaml
 
 from reconfig_insmc.core.config import ArmConfig, load_arm_config
 from reconfig_insmc.core.module_params import module_parameters
+from reconfig_insmc.core.registry import law_names
 
 PACKAGE = "reconfig_insmc"
 SIMULATOR, MODULE, RECORDER = "plant_simulator", "module_controller", "mcap_recorder"
 MODULE_NODE_NAME = "controller"  #: a module node is /<module>/controller
-CONTROLLERS = ("insmc", "smc")
+
+
+def _check_law(controller: str) -> None:
+    """Raise PlanError unless ``controller`` is an installed law."""
+    names = law_names()
+    if controller not in names:
+        raise PlanError(f"controller must be one of {', '.join(names)}, got {controller!r}")
+
+
 MODES = ("lockstep", "realtime")
 
 
@@ -137,8 +146,7 @@ def module_node(
     cfg: ArmConfig, module: str, controller: str, params_file: str | Path, tag: str = ""
 ) -> NodeSpec:
     """Return the node of ``module`` of the arm ``cfg``: ``/<module>/controller``, own params."""
-    if controller not in CONTROLLERS:
-        raise PlanError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    _check_law(controller)
     names = [m.name for m in cfg.modules]
     if module not in names:
         raise PlanError(
@@ -187,8 +195,7 @@ def arm_plan(
     modules. Raises PlanError or ConfigError.
     """
     cfg = _config(config)
-    if controller not in CONTROLLERS:
-        raise PlanError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    _check_law(controller)
     if mode not in MODES:
         raise PlanError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     duration = cfg.simulation.duration if duration is None else float(duration)
@@ -250,7 +257,8 @@ def arm_plan(
 #: arguments of launch/arm.launch.py: name -> (default, description)
 ARM_ARGUMENTS = {
     "config": ("a", "the arm: a, b, c3 or the path of an arm description"),
-    "controller": ("insmc", "insmc or smc"),
+    "controller": ("insmc", "an installed law (reconfig-insmc controllers); a module's own "
+                   "law in the arm description wins"),
     "mode": ("lockstep", "lockstep or realtime"),
     "duration": ("0", "sim time of the run (s); 0: the configuration's"),
     "record": ("true", "true: record every topic to <output>/run.mcap; false: no recorder"),
@@ -264,7 +272,7 @@ ARM_ARGUMENTS = {
 MODULE_ARGUMENTS = {
     "config": ("a", "the arm the module belongs to: a, b, c3 or a path"),
     "module": ("", "the module's name in that arm (joint1, ...); required"),
-    "controller": ("insmc", "insmc or smc"),
+    "controller": ("insmc", "an installed law (reconfig-insmc controllers)"),
     "output": ("runs/launch", "its parameter file goes to <output>/params/<module>.yaml"),
 }
 
@@ -417,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--config", required=True, help="a, b, c3 or a path")
     parser.add_argument("--module", required=True, help="a module of that configuration")
-    parser.add_argument("--controller", default="insmc", help="insmc or smc")
+    parser.add_argument("--controller", default="insmc", help="an installed law")
     parser.add_argument("--out", required=True, help="the parameter file to write")
     args = parser.parse_args(argv)
     try:

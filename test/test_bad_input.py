@@ -650,9 +650,9 @@ CASES = [
     # ---- other command-line input
     Case(
         "unknown-controller",
-        _simulate(controller="pid"),
+        _simulate(controller="lqr"),
         nothing,
-        ("argument --controller: invalid choice: 'pid'", "insmc", "smc"),
+        ("argument --controller: invalid choice: 'lqr'", "insmc", "smc"),
     ),
     Case(
         "run-out-is-a-file",

@@ -25,12 +25,12 @@ from reconfig_insmc.core.plant import Plant
 
 
 def _insmc(m):
-    """The INSMC gains of module ``m`` of an arm description."""
+    """Return the INSMC gains of module ``m`` of an arm description."""
     return INSMCGains.from_params(m.gains["insmc"])
 
 
 def _smc(m):
-    """The SMC gains of module ``m`` of an arm description."""
+    """Return the SMC gains of module ``m`` of an arm description."""
     return SMCGains.from_params(m.gains["smc"])
 
 

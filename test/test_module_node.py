@@ -42,10 +42,11 @@ def _node():
         _refs={}, _states={}, _episode_start=-1, _last_k_ns=-1, _last_tau_ns=-1,
         _last_u=float("nan"), _events_sent=0, episodes=0, sent=[], warnings=[],
         _command=cdr.joint_state_layout(["joint1_motor"], 0, 0, 1),
+        kind="insmc", failure="", _needs_reset=True, _overrun=0, _announce_on=False,
     )
     node.pub_command = types.SimpleNamespace(publish=node.sent.append)
     node.warn = lambda text, level=None: node.warnings.append(text)
-    for name in ("on_state", "on_reference", "compute", "new_episode"):
+    for name in ("on_state", "on_reference", "compute", "new_episode", "law_failed"):
         setattr(node, name, getattr(ModuleController, name).__get__(node))
     node.get_logger = lambda: types.SimpleNamespace(info=lambda *_: None)
     return node

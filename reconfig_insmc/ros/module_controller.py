@@ -1,5 +1,5 @@
 """
-``module_controller``: one joint module's decentralized INSMC (or SMC) loop.
+``module_controller``: one joint module's decentralized loop, with any installed law.
 
 Runs in the module's namespace (``-r __ns:=/joint1``) and subscribes only to its own relative
 topics ``state`` and ``reference`` (plus ``/clock``, through ``use_sim_time``). The reference
@@ -40,10 +40,17 @@ from trajectory_msgs.msg import JointTrajectory
 from reconfig_insmc.core import interfaces
 from reconfig_insmc.ros import cdr
 from reconfig_insmc.ros import common as rc
-from reconfig_insmc.core.controllers import JointReference, MeasurementError, ModuleMeasurement
+from reconfig_insmc.core.law import (
+    JointReference,
+    LawFailure,
+    MeasurementError,
+    ModuleMeasurement,
+    checked_torque,
+)
 from reconfig_insmc.core.module_params import (
     ParameterError,
     controller_from_parameters,
+    law_parameters,
     mounting,
     parameter_defaults,
 )
@@ -55,12 +62,6 @@ ANNOUNCED = "module announcement"  #: message of an announcement of a module tha
 def _describe(name: str) -> str:
     if name.startswith("nominal."):
         return f"nominal model: {name[len('nominal.'):]} (the unit ends the name)"
-    if name.startswith("insmc.vgsta."):
-        return f"INSMC switching law (VGSTA) gain {name[len('insmc.vgsta.'):]}"
-    if name.startswith("insmc."):
-        return f"INSMC gain {name[len('insmc.'):]}"
-    if name.startswith("smc."):
-        return f"SMC baseline gain {name[len('smc.'):]}"
     return _DESCRIPTIONS[name]
 
 
@@ -68,7 +69,7 @@ _DESCRIPTIONS = {
     "module": "module name; empty: the last part of the node's namespace",
     "type": "module type from the catalogue (config/modules), announced to the simulator",
     "index": "the module's place in the chain, 0 at the base",
-    "controller": "insmc or smc",
+    "controller": "the law this module runs: an installed one (reconfig-insmc controllers)",
     "control_period_s": "control period h (s)",
     "mount.xyz_m": "mounting in the previous flange frame: translation (m)",
     "mount.rpy_rad": "mounting in the previous flange frame: roll, pitch, yaw (rad)",
@@ -88,29 +89,49 @@ def _typed(default):
     return default
 
 
-#: every parameter of the node: those without a default are given by the --params-file the
-#: runner writes (reconfig_insmc.core.module_params.module_parameters)
-PARAMETERS = {
-    name: rc.Param(
-        _typed(default),
-        _describe(name),
-        range=(1e-6, 1.0) if name == "control_period_s" else None,
+def node_parameters() -> dict:
+    """
+    Return every parameter of the node (name -> ``common.Param``).
+
+    Those without a default are given by the --params-file the runner writes
+    (reconfig_insmc.core.module_params.module_parameters); the gains of every installed law come
+    from its declaration, with its bounds as the descriptor's range.
+    """
+    laws = law_parameters()
+    spec = {
+        name: rc.Param(
+            _typed(default),
+            _describe(name),
+            range=(1e-6, 1.0) if name == "control_period_s" else None,
+        )
+        for name, default in parameter_defaults().items()
+        if name not in laws
+    }
+    spec.update(
+        {
+            name: rc.Param(
+                p.ros_default(),
+                f"{p.description} ({p.unit}; {p.bounds_text()})",
+                read_only=p.read_only,
+                range=p.ros_range(),
+            )
+            for name, p in laws.items()
+        }
     )
-    for name, default in parameter_defaults().items()
-}
-PARAMETERS["heartbeat_rate_hz"] = rc.Param(
-    1.0, _DESCRIPTIONS["heartbeat_rate_hz"], range=(0.0, 100.0)
-)
-PARAMETERS["realtime_priority"] = rc.Param(
-    0,
-    "SCHED_FIFO priority and locked memory for this process (1-99; 0: normal scheduling); "
-    "where not permitted, a warning says so and the module runs normally",
-    range=(0, 99),
-)
+    spec["heartbeat_rate_hz"] = rc.Param(
+        1.0, _DESCRIPTIONS["heartbeat_rate_hz"], range=(0.0, 100.0)
+    )
+    spec["realtime_priority"] = rc.Param(
+        0,
+        "SCHED_FIFO priority and locked memory for this process (1-99; 0: normal scheduling); "
+        "where not permitted, a warning says so and the module runs normally",
+        range=(0, 99),
+    )
+    return spec
 
 
 class ModuleController(Node):
-    """The module node: a thin shell around the core's controller (INSMC or SMC)."""
+    """The module node: a thin shell around the core's law (``controller`` names it)."""
 
     def __init__(self, **node_kwargs):
         """
@@ -124,13 +145,16 @@ class ModuleController(Node):
             parameter_overrides=[Parameter("use_sim_time", value=True)],
             **node_kwargs,
         )
-        params = rc.declare_parameters(self, PARAMETERS, ParameterError)
+        params = rc.declare_parameters(self, node_parameters(), ParameterError)
         self.module = params["module"] or self.get_namespace().strip("/").split("/")[-1]
         if not self.module:
             raise ParameterError("parameter 'module' is empty and the node has no namespace")
         params["module"] = self.module
         self.params = params
         self.controller = controller_from_parameters(params)
+        self._needs_reset = True  # the law is reset at the first step of each episode
+        self.failure = ""  # why the law failed (the module then sends no more commands)
+        self._overrun = 0  # steps slower than the control period (processor time)
         self.mount = mounting(params)
         self.instance = f"{os.getpid()}-{time.time_ns()}"
         self._last_tau_ns = -1
@@ -203,6 +227,7 @@ class ModuleController(Node):
                 value=json.dumps({"xyz_m": list(self.mount[0]), "rpy_rad": list(self.mount[1])}),
             ),
             KeyValue(key="instance", value=self.instance),
+            KeyValue(key="failure", value=self.failure),
             KeyValue(key="command_subscribers", value=str(self._matched[0])),
             KeyValue(key="state_publishers", value=str(self._matched[1])),
             KeyValue(key="reference_publishers", value=str(self._matched[2])),
@@ -300,13 +325,37 @@ class ModuleController(Node):
                 f"({self._last_k_ns} ns)"
             )
             return
+        if self.failure:
+            return  # the law failed: the module is lost to the arm, its reason announced
         if tau_ns <= self._last_tau_ns:
             self.new_episode(k_ns)
+        ref, t = JointReference(y, dy, d2y), k_ns * 1e-9
+        law = self.controller
         try:
-            u = self.controller.step(meas, JointReference(y, dy, d2y), k_ns * 1e-9)
+            if self._needs_reset:
+                law.reset(meas, ref, t)
+                self._needs_reset = False
+            c0 = time.thread_time()
+            u = law.step(meas, ref, t)
+            took = time.thread_time() - c0
+            u = checked_torque(self.kind, u)
         except MeasurementError as exc:
             self.warn(f"refused step at {k_ns * 1e-9:.4f} s: {exc}", level=DiagnosticStatus.ERROR)
             return
+        except LawFailure as exc:
+            self.law_failed(t, exc.problem)
+            return
+        except Exception as exc:  # a law is the user's code: its failure is an event
+            self.law_failed(t, f"{type(exc).__name__}: {exc}")
+            return
+        if took > law.h:
+            self._overrun += 1
+            if self._overrun == 1:
+                self.warn(
+                    f"controller_overrun at {t:.4f} s: law {self.kind!r}: a step took "
+                    f"{took * 1e3:.3g} ms of processor time, longer than the control period "
+                    f"({law.h * 1e3:g} ms)"
+                )
         if not (math.isfinite(u) and abs(u) <= self.torque_limit):
             # the core clips to the limit; this guard keeps a defect of it off the motor
             self.warn(
@@ -329,9 +378,22 @@ class ModuleController(Node):
             self._states = {t: m for t, m in self._states.items() if t > k_ns}
             self._refs = {t: v for t, v in self._refs.items() if t > k_ns}
 
+    def law_failed(self, t: float, problem: str) -> None:
+        """
+        Stop commanding and say why: the law raised or returned no usable torque at t (s).
+
+        The event ``controller_failed`` goes to ``/diagnostics`` and into the announcement's
+        ``failure`` value; the simulator finds the module lost (no command) with that reason.
+        """
+        self.failure = f"controller_failed at {t:.4f} s: law {self.kind!r}: {problem}"
+        self.warn(self.failure, level=DiagnosticStatus.ERROR)
+        if self._announce_on:
+            self.announce()
+
     def new_episode(self, k_ns: int) -> None:
         """Start a new episode (arm re-assembled): a fresh controller, z1(0) = -e1(0) (eq. 8)."""
         self.controller = controller_from_parameters(self.params)
+        self._needs_reset = True
         self._events_sent = 0
         self.episodes += 1
         self.get_logger().info(f"new episode at {k_ns * 1e-9:.4f} s: controller reset")

@@ -37,6 +37,9 @@ class Stepper:
         sim = self.sim
         name = sim.names[i]
         policy = sim.p["timeout_policy"]
+        failure = sim.modules.announced.get(name, {}).get("failure")
+        if failure:  # the module's law failed: its node said why
+            why = f"{why}: {failure}"
         sim.modules.lost[name] = sim.modules.answering(name)
         sim.lost_stamp[name] = sim.cmd_stamp[i]
         sim.held_u[name] = 0.0 if policy == "brake" else sim.cmd_u[i]
