@@ -30,6 +30,15 @@ insmc:
 smc:
   lambda: 55.0        # 1/s, s = de/dt + lambda e; = k1 - k2, the same error bandwidth as INSMC
   gain_nm: 0.05       # replaced per module type below
+# the baselines (docs/parameters.md, "Baseline laws"): rules from the nominal model, not tuned
+pid:                  # motor-side PID, u = f_hat + tau_hat/gamma + (1/b)(d2y_r - kd de - kp e - ki int e)
+  kp: 9075.0          # 1/s^2, 3 w^2 with w = k1 - k2 = 55 1/s: the error poles (s + w)^3
+  ki: 166375.0        # 1/s^3, w^3
+  kd: 165.0           # 1/s, 3 w
+adrc:                 # linear ADRC (Gao 2003): ESO of bandwidth omega_o, PD of bandwidth omega_c
+  omega_c: 55.0       # rad/s, = k1 - k2, the error bandwidth of SMC and INSMC
+  omega_o: 220.0      # rad/s, 4 omega_c (Gao: 3-5 omega_c); h omega_o = 0.22
+  b_scale: 1.0        # b0 = the nominal b = 1/(I_m gamma)
 module_types:
   # b = 1/(I_m gamma) with the nominal I_m: 76.92 (shoulder), 181.8 (elbow) 1/(kg m^2)
   hd25_shoulder:

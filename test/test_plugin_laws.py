@@ -173,6 +173,67 @@ def test_a_name_registered_twice_is_an_error_naming_both_distributions(tmp_path)
     assert "reconfig_insmc" in r.stderr and "dup-law" in r.stderr
 
 
+# --------------------------------------------------------------------------- declarations
+def _own_laws() -> dict:
+    return {
+        n: registry.law_class(n)
+        for n in registry.law_names()
+        if registry.distribution(n) == registry.OWN_DISTRIBUTION
+    }
+
+
+def test_the_parameter_table_in_the_docs_is_current():
+    from reconfig_insmc.core.law import parameter_table
+
+    text = (ROOT / "docs" / "parameters.md").read_text()
+    begin = text.index("-->\n", text.index("<!-- BEGIN parameter table")) + 4
+    end = text.index("<!-- END parameter table -->")
+    assert text[begin:end] == parameter_table(_own_laws()), (
+        "docs/parameters.md: regenerate the table with reconfig-insmc controllers --markdown"
+    )
+    for name, cls in _own_laws().items():  # every parameter of every built-in law is in it
+        for p in cls.PARAMETERS:
+            assert f"| `{name}.{p.name}` | {p.unit} |" in text[begin:end]
+
+
+def test_the_baselines_gains_follow_their_rules_from_the_nominal_model(cfg_a):
+    """docs/parameters.md: PID poles at -w three times, ADRC w_c = w, w_o = 4 w_c, b0 = b."""
+    from reconfig_insmc.core.simulation import module_law
+
+    for m in cfg_a.modules:
+        ins = m.gains["insmc"]
+        w = ins["k1"] - ins["k2"]
+        pid, adrc = m.gains["pid"], m.gains["adrc"]
+        # the error polynomial s^3 + kd s^2 + kp s + ki is (s + w)^3
+        assert np.allclose(np.poly([-w, -w, -w])[1:], [pid["kd"], pid["kp"], pid["ki"]])
+        assert adrc["omega_c"] == w and adrc["omega_o"] == 4 * adrc["omega_c"]
+        assert adrc["b_scale"] == 1.0
+        law = module_law(m, "adrc", cfg_a.simulation.control_period)
+        assert law.b0 == pytest.approx(1.0 / (m.nominal.rotor_inertia * m.nominal.gear_ratio))
+
+
+def test_a_module_law_that_is_not_installed_is_named(tmp_path):
+    arm = _arm(tmp_path, laws={"joint2": "pdd"})
+    r = _cli("validate", "--config", str(arm))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert r.stderr.startswith(f"error: {arm}: modules[1].law: unknown controller 'pdd'; ")
+
+
+def test_every_law_stands_beside_the_others_in_the_metrics_table(cfg_a):
+    from reconfig_insmc.analysis.experiments import metrics_for, metrics_table
+    from reconfig_insmc.core.simulation import simulate
+
+    laws = registry.law_names()
+    res = {}
+    for law in laws:
+        arrays, events, _ = simulate(cfg_a, law, 0.05)
+        res[law] = metrics_for(cfg_a, law, arrays, [e.as_dict() for e in events], 0.05)
+    table = metrics_table({"A": res})
+    for law in laws:
+        ee = res[law]["end_effector"]["rms_error_m"]
+        assert f"| A | {law.upper()} | {ee:.3e} |" in table
+
+
 # --------------------------------------------------------------------------- in process
 def test_the_plugin_law_runs_in_simulate_and_commands_its_formula(site, tmp_path):
     r = _cli("simulate", "--config", "a", "--controller", "pd", "--duration", "0.5",

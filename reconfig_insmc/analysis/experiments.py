@@ -286,6 +286,7 @@ def metrics_table(results: dict, variants: dict | None = None, ties: dict | None
         row(cfg, "constraint force max (N)", "force_max_n", ".2f", "constraint")
         row(cfg, "constraint violation max (m)", "max_violation_m", ".1e", "constraint")
     lines.append("")
+    lines += every_law_table(results)
     for cfg, by_ctrl in results.items():
         smc, ins = by_ctrl["smc"], by_ctrl["insmc"]
         p = paper.get(cfg)
@@ -357,6 +358,35 @@ def metrics_table(results: dict, variants: dict | None = None, ties: dict | None
             "",
         ]
     return "\n".join(lines)
+
+
+def every_law_table(results: dict) -> list[str]:
+    """
+    Return Markdown lines: every law run, side by side, per configuration (task space, joints).
+
+    ``results[cfg][law]`` -> metrics. The laws in their run order (SMC, INSMC, the baselines of
+    docs/parameters.md and any installed law): the same quantities for each.
+    """
+    lines = [
+        "## Every law",
+        "",
+        "The same runs with every law (the baselines' tuning rules: docs/parameters.md). "
+        "Motor-side RMS error and torque TV per joint, in the arm's joint order.",
+        "",
+        "| config | law | end-effector RMS (m) | end-effector max (m) | force RMS (N) "
+        "| motor-side RMS per joint (rad) | torque TV per joint (N m/s) | events |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for cfg, by_law in results.items():
+        for law, m in by_law.items():
+            ee, c = m["end_effector"], m["constraint"]
+            motor = ", ".join(f"{j['motor_rms_error_rad']:.3e}" for j in m["joints"])
+            tv = ", ".join(f"{j['torque_tv_nm_per_s']:.2f}" for j in m["joints"])
+            lines.append(
+                f"| {cfg} | {law.upper()} | {ee['rms_error_m']:.3e} | {ee['max_error_m']:.3e} | "
+                f"{c['force_rms_n']:.2f} | {motor} | {tv} | {_events(m)} |"
+            )
+    return lines + [""]
 
 
 def _kept(offsets: list[dict]) -> str:
