@@ -43,9 +43,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-COPIED = ("reconfig_insmc", "config", "test", "setup.cfg")
+COPIED = ("reconfig_insmc", "config", "test", "setup.cfg", "examples", "docs")
 
 CTRL = "reconfig_insmc/core/controllers.py"
+LAW = "reconfig_insmc/core/law.py"
+BASE = "reconfig_insmc/core/baselines.py"
 PLANT = "reconfig_insmc/core/plant.py"
 HD = "reconfig_insmc/core/harmonic_drive.py"
 FRIC = "reconfig_insmc/core/friction.py"
@@ -55,6 +57,10 @@ KERNEL = "reconfig_insmc/core/plant_kernel.py"
 # test files per group, fastest and most specific first (pytest -x stops at the first failure)
 TESTS = {
     "controller": ["test/test_control_laws.py", "test/test_controllers.py"],
+    # the baselines (PID, ADRC) against the closed forms of their designs
+    "baselines": ["test/test_baselines.py"],
+    # the interface of a law: its failures are events (laws installed as distributions)
+    "law": ["test/test_plugin_laws.py"],
     "plant": ["test/test_plant_terms.py", "test/test_dynamics.py"],
     "reference": ["test/test_trajectory.py", "test/test_dynamics.py"],
     # the compiled constrained dynamics, against the plain path's Pinocchio calls
@@ -95,8 +101,9 @@ def _m(name, path, group, snippet, replacement, count=1, index=0, equivalent="")
     return Mutant(name, path, group, (Edit(snippet, replacement, count, index),), equivalent)
 
 
-C, S = "controller", "shared"
+C, S, B = "controller", "shared", "baselines"
 SIGMOID = "sech2 * (g.sigma1 * th + ref.velocity)"  # in u1 (first) and in z2' (second)
+SIM = "reconfig_insmc/core/simulation.py"
 SMC_U = "fhat + tau_hat / gamma + binv * (ref.acceleration"
 SMC_EQ = "binv * (ref.acceleration - g.lam * de)"
 Y_RET = "return (dtheta, s, e * s, -f_s * dtheta * dtheta * e * s)"
@@ -320,14 +327,14 @@ MUTANTS = [
     ),
     _m(
         "limit: the upper clip to -lim",
-        CTRL,
+        LAW,
         C,
         "u = u if u < lim else lim",
         "u = u if u < lim else -lim",
     ),
     _m(
         "limit: the lower clip to +lim",
-        CTRL,
+        LAW,
         C,
         "return u if u > -lim else -lim",
         "return u if u > -lim else lim",
@@ -630,6 +637,78 @@ MUTANTS = [
        "next_stage(w, s, c, idx, par, drv, geo, ctx, 0.0, lf)"),
     _m("plant kernel context: the last stage's weight doubled", KERNEL, "kernel",
        "last_stage(w, h6, geo, ctx, t, lf)", "last_stage(w, 2.0 * h6, geo, ctx, t, lf)"),
+    # PID (core/baselines.py, eq. P1)
+    _m("pid: flip -kp e", BASE, B, "- self.kp * e - self.ki", "+ self.kp * e - self.ki"),
+    _m("pid: drop -kp e", BASE, B, "- self.kp * e - self.ki", "- self.ki"),
+    _m("pid: flip -kd de", BASE, B, "- self.kd * de - self.kp", "+ self.kd * de - self.kp"),
+    _m("pid: drop -kd de", BASE, B, "- self.kd * de - self.kp", "- self.kp"),
+    _m("pid: flip -ki z", BASE, B, "- self.ki * self.z", "+ self.ki * self.z"),
+    _m("pid: drop -ki z", BASE, B, "- self.ki * self.z", ""),
+    _m("pid: flip d2y_r", BASE, B, "ref.acceleration - self.kd", "-ref.acceleration - self.kd"),
+    _m("pid: drop d2y_r", BASE, B, "ref.acceleration - self.kd", "-self.kd"),
+    _m("pid: drop f_hat", BASE, B, "u_raw = fhat + tau_hat", "u_raw = tau_hat"),
+    _m("pid: flip f_hat", BASE, B, "u_raw = fhat + tau_hat", "u_raw = -fhat + tau_hat"),
+    _m("pid: drop tau_fc_hat/gamma", BASE, B, "fhat + tau_hat / gamma + binv", "fhat + binv"),
+    _m("pid: flip the integrator", BASE, B, "self.z += self.h * e", "self.z -= self.h * e"),
+    _m(
+        "pid: integrate always (no anti-windup)",
+        BASE,
+        B,
+        "if not (self.saturated and e * u_raw < 0.0):",
+        "if True:",
+    ),
+    _m(
+        "pid: never integrate while clipped",
+        BASE,
+        B,
+        "if not (self.saturated and e * u_raw < 0.0):",
+        "if not self.saturated:",
+    ),
+    _m("pid: flip the windup condition", BASE, B, "e * u_raw < 0.0", "e * u_raw > 0.0"),
+    # ADRC (core/baselines.py, eq. A1, A2)
+    _m("adrc eso: flip l1", BASE, B, "(z2 + self.l1 * eo)", "(z2 - self.l1 * eo)"),
+    _m("adrc eso: drop z2 in z1'", BASE, B, "(z2 + self.l1 * eo)", "(self.l1 * eo)"),
+    _m("adrc eso: flip l2", BASE, B, "z3 + self.l2 * eo +", "z3 - self.l2 * eo +"),
+    _m("adrc eso: drop z3 in z2'", BASE, B, "(z3 + self.l2 * eo +", "(self.l2 * eo +"),
+    _m("adrc eso: drop b0 u", BASE, B, "+ self.b0 * self.last_u)", ")"),
+    _m("adrc eso: flip b0 u", BASE, B, "+ self.b0 * self.last_u)", "- self.b0 * self.last_u)"),
+    _m("adrc eso: flip l3", BASE, B, "z3 + h * self.l3 * eo", "z3 - h * self.l3 * eo"),
+    _m("adrc eso: l2 = 2 wo^2", BASE, B, "3.0 * wo, 3.0 * wo * wo,", "3.0 * wo, 2.0 * wo * wo,"),
+    _m("adrc: drop -z3", BASE, B, "(u0 - self.z3) / self.b0", "u0 / self.b0"),
+    _m("adrc: flip -z3", BASE, B, "(u0 - self.z3) / self.b0", "(u0 + self.z3) / self.b0"),
+    _m(
+        "adrc: flip wc^2 (y_r - z1)",
+        BASE,
+        B,
+        "self.kp * (ref.position - self.z1)",
+        "self.kp * (self.z1 - ref.position)",
+    ),
+    _m("adrc: flip 2 wc (dy_r - z2)", BASE, B, "ref.velocity - self.z2", "self.z2 - ref.velocity"),
+    _m("adrc: kd = wc", BASE, B, "wc * wc, 2.0 * wc", "wc * wc, wc"),
+    _m("adrc: drop d2y_r", BASE, B, "u0 = ref.acceleration + self.kp", "u0 = self.kp"),
+    _m(
+        "adrc reset: ignore the held torque",
+        BASE,
+        B,
+        "self.last_u = 0.0 if held_torque is None else float(held_torque)",
+        "self.last_u = 0.0",
+    ),
+    # the interface of a law (core/law.py, core/simulation.py): a failure is a named event
+    _m("law: a non-finite torque passes", LAW, "law", "if not math.isfinite(u):", "if False:"),
+    _m(
+        "law: a torque of another type passes",
+        LAW,
+        "law",
+        "if isinstance(u, bool) or not isinstance(u, (int, float)):",
+        "if False:",
+    ),
+    _m(
+        "simulate: a law's exception escapes",
+        SIM,
+        "law",
+        'self._failed(i, t, f"step raised {type(exc).__name__}: {exc}")',
+        "raise",
+    ),
 ]
 
 # --------------------------------------------------------------------------- the machinery

@@ -49,6 +49,13 @@ class NotANumber(Raiser):
 
     def step(self, meas, ref, t):
         return float("nan") if t >= self.gains["fail_at_s"] else 0.0
+
+
+class WrongType(Raiser):
+    """Holds 0 N m, then returns None at fail_at_s."""
+
+    def step(self, meas, ref, t):
+        return None if t >= self.gains["fail_at_s"] else 0.0
 '''
 
 
@@ -100,7 +107,11 @@ def site(tmp_path_factory):
     _install(build / "pd_law", target)
     faulty = _package(
         build, "faulty-laws", "faulty_laws", FAULTY,
-        {"raiser": "faulty_laws:Raiser", "nanlaw": "faulty_laws:NotANumber"},
+        {
+            "raiser": "faulty_laws:Raiser",
+            "nanlaw": "faulty_laws:NotANumber",
+            "nonelaw": "faulty_laws:WrongType",
+        },
     )
     _install(faulty, target)
     sys.path.insert(0, str(target))
@@ -263,7 +274,11 @@ def test_bad_gains_for_a_plugin_law_exit_2_with_one_line(site, tmp_path):
 
 @pytest.mark.parametrize(
     "law, what",
-    [("raiser", "RuntimeError: the user's law broke"), ("nanlaw", "non-finite torque nan")],
+    [
+        ("raiser", "RuntimeError: the user's law broke"),
+        ("nanlaw", "non-finite torque nan"),
+        ("nonelaw", "step returned NoneType None, not a float (N m)"),
+    ],
 )
 def test_a_failing_law_is_a_named_event_and_the_run_is_kept(site, tmp_path, law, what):
     arm = _arm(tmp_path, laws={"joint2": law})
