@@ -83,6 +83,9 @@ TARGET_A = 10.0  # x real time, in-process A
 TARGET_C6 = 5.0  # x real time, in-process C6
 MC_SAMPLES, MC_CONTROLLERS, MC_DURATION, MC_JOBS = 100, 2, 10.0, 2
 MC_LIMIT_S = 120.0  # wall seconds for the whole Monte-Carlo
+MC_TWO = ("smc", "insmc")  #: the Monte-Carlo row's laws (its target is for these two)
+MC_FOUR = ("smc", "insmc", "pid", "adrc")
+MC_LAWS_RATIO = 2.2  #: four laws may take at most this multiple of two (issue 26)
 
 
 # --------------------------------------------------------------------------- the parts
@@ -338,14 +341,16 @@ def cold_runs(cfg, controller: str, duration: float, repeat: int) -> dict:
     }
 
 
-def montecarlo_throughput(samples: int, jobs: int = MC_JOBS) -> dict:
-    """Run the Monte-Carlo of A (``samples`` x 2 controllers x 10 s, ``jobs`` workers)."""
+def montecarlo_throughput(samples: int, jobs: int = MC_JOBS, laws=MC_TWO) -> dict:
+    """Run the Monte-Carlo of A (``samples`` x ``laws`` x 10 s, ``jobs`` workers)."""
     from reconfig_insmc.analysis.montecarlo import run_montecarlo
 
     cfg = load_arm_config("a")
     c0 = time.process_time()
     with StealMeter() as steal:
-        res = run_montecarlo(cfg, samples, seed=0, jobs=jobs, duration=MC_DURATION)
+        res = run_montecarlo(
+            cfg, samples, seed=0, jobs=jobs, duration=MC_DURATION, controllers=laws
+        )
     thr = res["sim_s"] / res["wall_time_s"]
     total = MC_SAMPLES * MC_CONTROLLERS * MC_DURATION
     aborted = sum(1 for r in res["rows"] if r.get("aborted"))
@@ -388,6 +393,16 @@ def target_report(rows: dict, load: tuple) -> str:
             f"| {verdict(r['realtime_factor_median'] >= target)} |"
         )
     mc = rows.get("montecarlo")
+    ratio = rows.get("montecarlo_laws")
+    if ratio is not None:
+        two, four = ratio["two"], ratio["four"]
+        r = four["wall_s"] / two["wall_s"]
+        L.append(
+            f"| Monte-Carlo A, {two['samples']} samples x 10 s, {', '.join(MC_FOUR)} against "
+            f"{', '.join(MC_TWO)}, side by side | {four['wall_s']:.1f} s against "
+            f"{two['wall_s']:.1f} s: {r:.2f}x | <= {MC_LAWS_RATIO:g}x "
+            f"| {verdict(r <= MC_LAWS_RATIO)} |"
+        )
     if mc is not None:
         need = MC_SAMPLES * MC_CONTROLLERS * MC_DURATION / MC_LIMIT_S
         L.append(
@@ -425,6 +440,11 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--skip-mc", action="store_true", help="leave out the Monte-Carlo row")
     ap.add_argument(
+        "--mc-laws",
+        action="store_true",
+        help="also the Monte-Carlo of four laws against two, side by side (--mc-samples each)",
+    )
+    ap.add_argument(
         "--profile", action="store_true", help="--split: also print a cProfile summary"
     )
     ap.add_argument(
@@ -454,6 +474,10 @@ def main(argv=None) -> int:
                                  args.repeat or 5)
         if not args.skip_mc:
             res["montecarlo"] = montecarlo_throughput(args.mc_samples)
+        if args.mc_laws:  # alternated, so that a change of load hits both
+            two = montecarlo_throughput(args.mc_samples, laws=MC_TWO)
+            four = montecarlo_throughput(args.mc_samples, laws=MC_FOUR)
+            res["montecarlo_laws"] = {"two": two, "four": four}
         print(target_report(res, load))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
