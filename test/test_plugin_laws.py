@@ -335,6 +335,19 @@ def test_a_mixed_arm_with_a_plugin_law_is_lockstep_equal_to_in_process(site, tmp
     params = yaml.safe_load((tmp_path / "run" / "params" / "joint2.yaml").read_text())
     assert params["/joint2/controller"]["ros__parameters"]["controller"] == "pd"
 
+    # replay --verify rebuilds each module's law by name from the recorded parameters
+    from _ros_procs import kill_leftovers, lease_domain, ros_env
+
+    lease = lease_domain(DOMAIN_POOL, os.getpid() % len(DOMAIN_POOL))
+    try:
+        env = ros_env(lease.domain_id)  # with this module's PYTHONPATH: the installed laws
+        r = _cli("replay", str(tmp_path / "run" / "run.mcap"), "--verify", env=env)
+    finally:
+        lease.release()
+        assert kill_leftovers(lease.domain_id, session=None) == []
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"{steps * 2} commands equal bitwise" in r.stdout, r.stdout
+
 
 @pytest.mark.ros
 def test_a_law_that_fails_in_a_module_node_is_reported_lost_with_its_reason(site, tmp_path):
