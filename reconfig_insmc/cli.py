@@ -638,7 +638,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=cmd_smc_sweep)
     mc = sub.add_parser(
         "montecarlo",
-        help="SMC and INSMC on plants drawn around the catalogue's true values (in-process)",
+        help="every law (or --controllers) on plants drawn around the catalogue's true values "
+        "(in-process)",
     )
     mc.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
     mc.add_argument("--samples", type=_whole_number(1), default=100, help="drawn plants")

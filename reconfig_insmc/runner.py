@@ -623,6 +623,13 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
         m = _metrics_from_recording(cfg, controller, duration, out, wall, lease.domain_id)
     except ValueError as exc:
         raise RunError(f"incomplete recording {out / 'run.mcap'}: {exc}") from None
+    # a module whose law failed is a fault of the run, as a dead node is (its node lives on)
+    events = [e for ep in m.get("episodes", [m]) for e in ep.get("events", [])]
+    faults += [
+        f"module {e['module']} lost: {e['detail']}"
+        for e in events
+        if e["kind"] == "module_lost" and "controller_failed" in e["detail"]
+    ]
     if faults:
         m["faults"] = faults
     return m

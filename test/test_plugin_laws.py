@@ -359,6 +359,7 @@ def test_a_law_that_fails_in_a_module_node_is_reported_lost_with_its_reason(site
     assert lost and lost[0]["module"] == "joint2", m["events"]
     assert "controller_failed" in lost[0]["detail"] and "law 'raiser'" in lost[0]["detail"]
     assert "RuntimeError: the user's law broke" in lost[0]["detail"]
+    assert any("controller_failed" in f and "joint2" in f for f in m["faults"])  # run exits 1
     arrays, _, _ = arrays_from_mcap(tmp_path / "run" / "run.mcap")  # the recording reads
     assert len(arrays["t"]) == 300 and math.isfinite(float(arrays["u"][-1, 0]))
 

@@ -1,5 +1,5 @@
 """
-Monte-Carlo robustness: SMC and INSMC on plants drawn around the catalogue's true values.
+Monte-Carlo robustness: the laws on plants drawn around the catalogue's true values.
 
 Each sample draws the TRUE plant parameters of every module (docs/parameters.md, "Monte-Carlo
 distributions"): x = x_true (1 + F u) with u uniform on [-1, 1], independently per module and
