@@ -184,7 +184,7 @@ def test_plan_without_recording_has_no_recorder_and_waits_for_none(tmp_path):
 @pytest.mark.parametrize(
     "values, text",
     [
-        ({"controller": "pid"}, "controller must be one of"),
+        ({"controller": "lqr"}, "controller must be one of"),
         ({"mode": "fast"}, "mode must be one of"),
         ({"record": "yes"}, "record must be true or false"),
         ({"duration": "-1"}, "duration must be >= 0"),
