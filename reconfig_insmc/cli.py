@@ -74,10 +74,11 @@ def _progress_printer(label: str):
 
 def _load(config: str):
     from reconfig_insmc.core.config import ConfigError, load_arm_config
+    from reconfig_insmc.core.registry import RegistryError
 
     try:
         return load_arm_config(config)
-    except ConfigError as exc:
+    except (ConfigError, RegistryError) as exc:
         raise UserError(str(exc)) from None
 
 

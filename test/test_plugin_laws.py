@@ -182,6 +182,11 @@ def test_a_name_registered_twice_is_an_error_naming_both_distributions(tmp_path)
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
     assert "'pid' is registered twice" in r.stderr
     assert "reconfig_insmc" in r.stderr and "dup-law" in r.stderr
+    for args in (["validate", "--config", "a"], ["simulate", "--config", "a", "--controller",
+                 "insmc", "--out", str(tmp_path / "out")]):
+        r = _cli(*args, env=env)  # every command that takes a law says so, in one line
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert "'pid' is registered twice" in r.stderr and "Traceback" not in r.stderr
 
 
 # --------------------------------------------------------------------------- declarations

@@ -38,11 +38,19 @@ class ParameterError(ValueError):
 
 
 def law_parameters() -> dict[str, Param]:
-    """Return every installed law's declared parameters by ROS name (``<law>.<name>``)."""
+    """
+    Return every installed law's declared parameters by ROS name (``<law>.<name>``).
+
+    Raises ParameterError if the laws cannot be listed or loaded (a name registered twice, a
+    plug-in that does not import).
+    """
     out = {}
-    for law in registry.law_names():
-        for p in registry.law_class(law).PARAMETERS:
-            out[f"{law}.{p.name}"] = p
+    try:
+        for law in registry.law_names():
+            for p in registry.law_class(law).PARAMETERS:
+                out[f"{law}.{p.name}"] = p
+    except registry.RegistryError as exc:
+        raise ParameterError(str(exc)) from None
     return out
 
 
@@ -138,7 +146,10 @@ def _num(p: dict, key: str, positive: bool = False, nonneg: bool = False) -> flo
 def controller_from_parameters(p: dict):
     """Build the module's law (the installed law ``controller`` names) from its parameters."""
     kind = p.get("controller")
-    names = registry.law_names()
+    try:
+        names = registry.law_names()
+    except registry.RegistryError as exc:
+        raise ParameterError(str(exc)) from None
     if kind not in names:
         raise ParameterError(
             f"parameter 'controller' must be one of {', '.join(names)} (got {kind!r})"
@@ -163,7 +174,10 @@ def controller_from_parameters(p: dict):
         torque_limit=_num(p, "nominal.torque_limit_nm", positive=True),
     )
     period = _num(p, "control_period_s", positive=True)
-    law = registry.law_class(kind)
+    try:
+        law = registry.law_class(kind)
+    except registry.RegistryError as exc:
+        raise ParameterError(str(exc)) from None
     given = {}
     for q in law.PARAMETERS:
         key = f"{kind}.{q.name}"
