@@ -268,7 +268,7 @@ class INSMCController(_Base):
         Param("vgsta.kappa3", "-", 1.0, "VGSTA linear term kappa3 (eq. 33)", **_POS),
         Param("initialization", "-", "converging",
               "z(0): converging (docs/model.md, D13) or paper (eq. 8, 10)",
-              choices=("converging", "paper"), absent="paper"),
+              choices=("converging", "paper"), absent="paper", required=False),
     )
     del _POS, _NONNEG
 

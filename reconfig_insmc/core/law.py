@@ -97,6 +97,8 @@ class Param:
     ``low``/``high`` (None: unbounded), ``low_open``: the value must exceed ``low``.
     ``absent``: for a string parameter, what a parameter file or recording without it meant
     (it was added later); the module node then declares it with the empty string.
+    ``required``: False for a parameter a law's section in an arm description may leave out
+    (its default then holds).
     """
 
     name: str
@@ -110,6 +112,7 @@ class Param:
     choices: tuple[str, ...] = ()
     absent: str | None = None
     read_only: bool = True
+    required: bool = True
 
     @property
     def is_string(self) -> bool:
@@ -218,13 +221,15 @@ def validate_gains(law: type, given: Mapping, complete: bool = True) -> dict:
     Return the gains of ``law`` (by dotted name) from ``given``, validated.
 
     ``given`` may be nested (as in an arm description) or flat. An unknown name is an error with
-    the closest declared name; ``complete``: every declared parameter must be given, else the
-    declared default fills the missing ones. Then the law's own :meth:`check_gains` (relations
+    the closest declared name; ``complete``: every ``required`` parameter must be given; the
+    declared default fills the others. Then the law's own :meth:`check_gains` (relations
     between gains). Raises GainError.
     """
     flat = flatten(given)
     params = {p.name: p for p in law.PARAMETERS}
     for k in flat:
+        if k not in params and any(n.startswith(k + ".") for n in params):
+            raise GainError(k, f"must be a mapping, got {flat[k]!r}")
         if k not in params:
             close = difflib.get_close_matches(k, list(params), n=1, cutoff=0.6)
             hint = (
@@ -234,7 +239,7 @@ def validate_gains(law: type, given: Mapping, complete: bool = True) -> dict:
     out = {}
     for name, p in params.items():
         if name not in flat:
-            if complete:
+            if complete and p.required:
                 raise GainError(name, "missing key")
             out[name] = p.default
         else:
