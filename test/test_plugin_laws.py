@@ -51,6 +51,18 @@ class NotANumber(Raiser):
         return float("nan") if t >= self.gains["fail_at_s"] else 0.0
 
 
+class Slow(Raiser):
+    """Holds 0 N m, computing for 1.5 control periods of processor time at each step."""
+
+    def step(self, meas, ref, t):
+        import time
+
+        end = time.thread_time() + 1.5 * self.h
+        while time.thread_time() < end:
+            pass
+        return 0.0
+
+
 class WrongType(Raiser):
     """Holds 0 N m, then returns None at fail_at_s."""
 
@@ -111,6 +123,7 @@ def site(tmp_path_factory):
             "raiser": "faulty_laws:Raiser",
             "nanlaw": "faulty_laws:NotANumber",
             "nonelaw": "faulty_laws:WrongType",
+            "slowlaw": "faulty_laws:Slow",
         },
     )
     _install(faulty, target)
@@ -301,6 +314,22 @@ def test_a_failing_law_is_a_named_event_and_the_run_is_kept(site, tmp_path, law,
 
     arrays, _ = load_timeseries(out / "timeseries.npz")
     assert len(arrays["t"]) == 100  # every step before the failure is recorded
+
+
+def test_a_step_slower_than_its_period_is_a_named_event(site):
+    import dataclasses
+
+    from reconfig_insmc.core.simulation import simulate
+
+    cfg = load_arm_config("a")  # after the site fixture: with the gains of the test laws
+    slow = dataclasses.replace(cfg.modules[1], law="slowlaw")
+    cfg = dataclasses.replace(cfg, modules=(cfg.modules[0], slow))
+    _, events, counters = simulate(cfg, "insmc", 0.02)
+    assert counters["aborted"] is None and counters["control_steps"] == 20
+    over = [e for e in events if e.kind == "controller_overrun"]
+    assert len(over) == 1 and over[0].module == "joint2" and over[0].count == 20
+    assert "law 'slowlaw'" in over[0].detail and "longer than the control period" in over[0].detail
+    assert over[0].t == 0.0 and over[0].t_end == pytest.approx(0.019)
 
 
 # --------------------------------------------------------------------------- through ROS
