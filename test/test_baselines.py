@@ -24,7 +24,7 @@ def _nominal(cfg):
 
 
 def _meas(nom, theta, dtheta, tau_w):
-    """Encoders at link-side theta, dtheta, with the torsion that makes eq. (2)'s estimate 0."""
+    """Return the encoders at link-side theta, dtheta, with eq. (2)'s estimate made 0."""
     hd = nom.harmonic_drive
     q = theta - wave_generator_offset(tau_w, hd)
     g = nom.gear_ratio
