@@ -29,7 +29,6 @@ from reconfig_insmc.core.law import (
     DecentralizedLaw,
     JointReference,
     LawFailure,
-    MeasurementError,
     ModuleMeasurement,
     checked_torque,
 )
@@ -397,9 +396,7 @@ class ClosedLoop(SimulationCore):
         for i, (c, m, r) in enumerate(zip(self.controllers, meas, refs)):
             try:
                 u = c.step(m, r, t)
-            except MeasurementError:
-                raise
-            except Exception as exc:
+            except Exception as exc:  # MeasurementError too: a non-finite input is named
                 self._failed(i, t, f"step raised {type(exc).__name__}: {exc}")
             if u.__class__ is not float or u - u != 0.0:
                 try:
