@@ -435,3 +435,31 @@ def test_every_declared_parameter_is_a_ros_parameter_with_its_range(site, tmp_pa
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+def test_the_law_of_docs_controllers_md_is_the_example_packages(site, cfg_a):
+    """The page's code block, run, commands what examples/pd_law does (the page stays true)."""
+    import re
+
+    import pd_law
+
+    from reconfig_insmc.core.law import JointReference, ModuleMeasurement, validate_gains
+
+    text = (ROOT / "docs" / "controllers.md").read_text()
+    ns: dict = {}
+    exec(re.search(r"```python\n(.*?)```", text, re.S).group(1), ns)  # noqa: S102
+    rng = np.random.default_rng(26)
+    for m in cfg_a.modules:
+        laws = []
+        for cls in (ns["PDController"], pd_law.PDController):
+            laws.append(cls(m.nominal, validate_gains(cls, {"kp": 2000.0, "kd": 90.0}), 1e-3))
+        g = m.nominal.gear_ratio
+        for k in range(20):
+            q, dq = rng.normal(0.0, 0.01, 2)
+            meas = ModuleMeasurement(q, dq, g * (q + 1e-4 * k), g * dq)
+            ref = JointReference(*rng.normal(0.0, 0.01, 3))
+            if k == 0:
+                for law in laws:
+                    law.reset(meas, ref, 0.0)
+            a, b = (law.step(meas, ref, k * 1e-3) for law in laws)
+            assert a == b
