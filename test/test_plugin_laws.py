@@ -248,10 +248,11 @@ def test_a_module_law_that_is_not_installed_is_named(tmp_path):
     assert r.stderr.startswith(f"error: {arm}: modules[1].law: unknown controller 'pdd'; ")
 
 
-def test_every_law_stands_beside_the_others_in_the_metrics_table(cfg_a):
+def test_every_law_stands_beside_the_others_in_the_metrics_table():
     from reconfig_insmc.analysis.experiments import metrics_for, metrics_table
     from reconfig_insmc.core.simulation import simulate
 
+    cfg_a = load_arm_config("a")  # with the gains of every law installed now
     laws = registry.law_names()
     res = {}
     for law in laws:
