@@ -699,7 +699,7 @@ MUTANTS = [
         "law: a torque of another type passes",
         LAW,
         "law",
-        "if isinstance(u, bool) or not isinstance(u, (int, float)):",
+        "if isinstance(u, bool) or not isinstance(u, numbers.Real):",
         "if False:",
     ),
     _m(

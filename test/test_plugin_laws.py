@@ -464,3 +464,20 @@ def test_the_law_of_docs_controllers_md_is_the_example_packages(site, cfg_a):
                     law.reset(meas, ref, 0.0)
             a, b = (law.step(meas, ref, k * 1e-3) for law in laws)
             assert a == b
+
+
+@pytest.mark.parametrize(
+    "u, ok",
+    [(0.25, True), (np.float32(0.25), True), (np.float64(0.25), True), (1, True),
+     (None, False), (True, False), (np.array([0.25]), False), ("0.25", False),
+     (math.inf, False), (math.nan, False)],
+)
+def test_a_torque_is_a_finite_real_number(u, ok):
+    from reconfig_insmc.core.law import LawFailure, checked_torque
+
+    if ok:
+        v = checked_torque("pd", u)
+        assert type(v) is float and v == float(u)
+    else:
+        with pytest.raises(LawFailure, match="law 'pd' failed: step returned"):
+            checked_torque("pd", u)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple
 
@@ -382,12 +383,12 @@ def checked_torque(law_name: str, u: Any) -> float:
     """
     Return the torque a step returned as a float, or raise LawFailure.
 
-    A float (or int, not bool) that is finite: anything else (NaN, inf, None, an array) is a
-    failure of the law, named.
+    A finite real number (float, int or a numpy scalar such as float32; not bool): anything else
+    (NaN, inf, None, an array) is a failure of the law, named.
     """
     if u.__class__ is float and u - u == 0.0:  # the common case: a finite float
         return u
-    if isinstance(u, bool) or not isinstance(u, (int, float)):
+    if isinstance(u, bool) or not isinstance(u, numbers.Real):
         raise LawFailure(law_name, f"step returned {type(u).__name__} {u!r}, not a float (N m)")
     if not math.isfinite(u):
         raise LawFailure(law_name, f"step returned a non-finite torque {u!r}")
