@@ -145,22 +145,35 @@ def test_adrc_estimates_the_disturbance_and_tracks_without_offset(cfg_a):
 
 
 def test_adrc_first_steps_are_eq_a1_a2(cfg_a):
-    """From a reset at (y, dy) and a held torque: one Euler step of (A1), then (A2)."""
+    """
+    From a reset at (y, dy): one Euler step of (A1), then (A2); with a held torque, bumpless.
+
+    Without a held torque the ESO starts at f = 0 and u = 0. With one (a restart), the ESO's
+    input is the held torque, z1 and z2 follow (A1), and z3 is seeded so that (A2) gives the held
+    torque back: the first command is the held torque (docs/derivation.md, "Restarts").
+    """
     nom = _nominal(cfg_a)
     h, wc, wo = 1e-3, 30.0, 90.0
-    law = ADRCController(nom, {"omega_c": wc, "omega_o": wo, "b_scale": 1.0}, h)
     g = nom.gear_ratio
-    y0, dy0, u_held = 0.2, 0.1, 0.05
-    law.reset(ModuleMeasurement(0.2, 0.1, g * y0, g * dy0), JointReference(0, 0, 0), 0.0, u_held)
-    y1 = 0.2004
+    y0, dy0, y1 = 0.2, 0.1, 0.2004
     ref = JointReference(0.21, 0.05, 0.3)
-    u = law.step(ModuleMeasurement(0.2, 0.1, g * y1, g * dy0), ref, h)
     b0 = nom.b
     eo = y1 - y0
     z1 = y0 + h * (dy0 + 3 * wo * eo)
-    z2 = dy0 + h * (0.0 + 3 * wo * wo * eo + b0 * u_held)
-    z3 = h * wo**3 * eo
-    assert (law.z1, law.z2, law.z3) == pytest.approx((z1, z2, z3), rel=1e-12)
-    expect = (0.3 + wc * wc * (0.21 - z1) + 2 * wc * (0.05 - z2) - z3) / b0
-    assert u == pytest.approx(max(-nom.torque_limit, min(nom.torque_limit, expect)), rel=1e-12)
-    assert law.held_torque == u_held
+    for u_held in (None, 0.05):
+        law = ADRCController(nom, {"omega_c": wc, "omega_o": wo, "b_scale": 1.0}, h)
+        law.reset(ModuleMeasurement(0.2, 0.1, g * y0, g * dy0), JointReference(0, 0, 0), 0.0,
+                  u_held)
+        u = law.step(ModuleMeasurement(0.2, 0.1, g * y1, g * dy0), ref, h)
+        z2 = dy0 + h * (0.0 + 3 * wo * wo * eo + b0 * (u_held or 0.0))
+        u0 = 0.3 + wc * wc * (0.21 - z1) + 2 * wc * (0.05 - z2)
+        if u_held is None:
+            z3 = h * wo**3 * eo
+            expect = (u0 - z3) / b0
+            assert u == pytest.approx(
+                max(-nom.torque_limit, min(nom.torque_limit, expect)), rel=1e-12)
+        else:
+            z3 = u0 - b0 * u_held
+            assert abs(u - u_held) <= 1e-9
+        assert (law.z1, law.z2, law.z3) == pytest.approx((z1, z2, z3), rel=1e-12)
+        assert law.held_torque == u_held

@@ -5,6 +5,7 @@ import pytest
 
 from reconfig_insmc.analysis import fault_recovery as fr
 from reconfig_insmc.core.config import load_arm_config
+from reconfig_insmc.core.law import BUMPLESS_BOUND_NM
 from reconfig_insmc.core.simulation import clear_shared_tracks, simulate
 
 STEPS = 300
@@ -35,7 +36,9 @@ def test_the_held_torque_is_the_last_command_before_the_fault(cfg, plain):
     r = fr.restart_after_hold(cfg, "insmc", 1, k_lost, k_back, "insmc", STEPS)
     assert np.array_equal(r.u[:k_lost], plain["u"][:k_lost, 1])  # the same run before it
     assert np.all(r.u[k_lost:k_back] == plain["u"][k_lost - 1, 1])
-    assert r.u[k_back] != r.u[k_back - 1]  # its controller commands again
+    # a bumpless restart (issue 28): its first command is the held torque, then its own
+    assert abs(r.u[k_back] - r.u[k_back - 1]) <= BUMPLESS_BOUND_NM
+    assert r.u[k_back + 1] != r.u[k_back]  # its controller commands again
 
 
 def test_the_restart_is_a_fresh_controller_at_its_step(cfg, plain):

@@ -51,6 +51,8 @@ class PIDController(_Base):
 
     def __init__(self, nominal: NominalModel, gains: Mapping[str, Any], period: float):
         self.kp, self.ki, self.kd = (float(gains[k]) for k in ("kp", "ki", "kd"))
+        # a bumpless restart seeds the integral z; without one (ki = 0), the decaying offset
+        self.bumpless = "state" if self.ki > 0.0 else "offset"
         super().__init__(nominal, gains, period)
         self.reset()
 
@@ -71,6 +73,10 @@ class PIDController(_Base):
         fr = nom.friction
         fhat = nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
         tau_hat = self._tau_hat(meas, theta, t)
+        if self.seed is not None:  # a bumpless restart: z(0) makes u the held torque
+            self.z = ((fhat + tau_hat / gamma - self.seed) / binv + ref.acceleration
+                      - self.kd * de - self.kp * e) / self.ki
+            self.seed = None
         u_raw = fhat + tau_hat / gamma + binv * (
             ref.acceleration - self.kd * de - self.kp * e - self.ki * self.z
         )  # (P1)
@@ -99,7 +105,9 @@ class ADRCController(_Base):
     ``u = (d2y_r + omega_c^2 (y_r - z1) + 2 omega_c (dy_r - z2) - z3) / b0``          (A2)
 
     Tuning (docs/parameters.md): omega_c = 55 1/s, the error bandwidth of SMC and INSMC, and
-    omega_o = 4 omega_c (Gao's 3-5 omega_c). The observer runs on the command as clipped.
+    omega_o = 4 omega_c (Gao's 3-5 omega_c). The observer runs on the command as clipped, so
+    it does not wind up; after a restart with a held torque, z3 is set so that the first
+    command is that torque, and the observer corrects it at its bandwidth.
     """
 
     PARAMETERS = (
@@ -111,6 +119,7 @@ class ADRCController(_Base):
               low=0.0, low_open=True),
     )
     TERM_NAMES = ("e1", "z1", "z2", "z3", "u_raw")
+    bumpless = "state"  # z3, the disturbance estimate, is seeded (docs/derivation.md)
 
     def __init__(self, nominal: NominalModel, gains: Mapping[str, Any], period: float):
         wc, wo = float(gains["omega_c"]), float(gains["omega_o"])
@@ -144,6 +153,9 @@ class ADRCController(_Base):
         u0 = ref.acceleration + self.kp * (ref.position - self.z1) + self.kd * (
             ref.velocity - self.z2
         )
+        if self.seed is not None:  # a bumpless restart: z3 makes u the held torque
+            self.z3 = u0 - self.b0 * self.seed
+            self.seed = None
         u_raw = (u0 - self.z3) / self.b0  # (A2)
         u = self._limit(u_raw, t)
         self._term_values = (y - ref.position, self.z1, self.z2, self.z3, u_raw)

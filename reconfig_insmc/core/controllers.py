@@ -63,6 +63,7 @@ class INSMCGains:
     adaptation_gain: tuple[float, float, float, float]
     vgsta: VGSTAGains
     initialization: str = "converging"  # z(0): "converging" (D13) or "paper" (eq. 8, 10)
+    anti_windup: str = "conditional"  # "conditional" integration of v and w, or "off"
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any]) -> "INSMCGains":
@@ -72,6 +73,7 @@ class INSMCGains:
             **{k: tuple(float(x) for x in p[k]) for k in INSMC_VECTORS},  # type: ignore[arg-type]
             vgsta=VGSTAGains(**{k: float(p[f"vgsta.{k}"]) for k in VGSTA_KEYS}),
             initialization=str(p["initialization"]),
+            anti_windup=str(p.get("anti_windup", "conditional")),
         )
 
     def to_params(self) -> dict:
@@ -79,6 +81,7 @@ class INSMCGains:
         p: dict = {k: getattr(self, k) for k in (*INSMC_SCALARS, *INSMC_VECTORS)}
         p.update({f"vgsta.{k}": getattr(self.vgsta, k) for k in VGSTA_KEYS})
         p["initialization"] = self.initialization
+        p["anti_windup"] = self.anti_windup
         return p
 
 
@@ -216,9 +219,19 @@ class INSMCController(_Base):
     ``step`` returns the motor torque command (N m). Integral states (z1, z2, the adaptive
     integral of eq. 28 and the super-twisting integral of eq. 35) are integrated by forward
     Euler over the control period.
+
+    Anti-windup by conditional integration (``anti_windup: conditional``, the default): while
+    the command is clipped, the super-twisting integral v and the adaptive integrals w are not
+    integrated in a step whose increment would drive the command further into the limit;
+    z1 and z2, which define the surfaces, always are (docs/derivation.md, "Restarts and
+    saturation"). A run that never clips is unchanged by it, bit for bit. After a restart with
+    a held torque, the first command is that torque (the interface's bumpless offset).
     """
 
     kind = "insmc"
+    # a restart keeps D13's initial states (convergence from any error) and takes the interface's
+    # decaying offset for the held torque; seeding v instead is slow (docs/derivation.md)
+    bumpless = "offset"
     TERM_NAMES = (
         "e1", "de1", "s1", "s2", "e2", "z1", "z2", "u0", "u1", "u2", "u01", "yu0", "fhat",
         "tau_fc_hat", "reach", "st_prop", "st_int", "u_raw",
@@ -252,6 +265,9 @@ class INSMCController(_Base):
         Param("initialization", "-", "converging",
               "z(0): converging (docs/model.md, D13) or paper (eq. 8, 10)",
               choices=("converging", "paper"), absent="paper", required=False),
+        Param("anti_windup", "-", "conditional",
+              "conditional integration of v and w while the command is clipped, or off",
+              choices=("conditional", "off"), absent="off", required=False),
     )
     del _POS, _NONNEG
 
@@ -277,7 +293,10 @@ class INSMCController(_Base):
                 f"initialization must be one of {', '.join(INITIALIZATIONS)}, "
                 f"got {g.initialization!r}"
             )
+        if g.anti_windup not in ("conditional", "off"):
+            raise ValueError(f"anti_windup must be conditional or off, got {g.anti_windup!r}")
         self.g = g
+        self._conditional = g.anti_windup == "conditional"
         self.kappa1, self.kappa2 = vgsta_gains(g.vgsta)
         super().__init__(nominal, gains, period)
         self.reset()
@@ -340,9 +359,16 @@ class INSMCController(_Base):
         self.z2 += h * (
             -g.k2 * de1 + g.sigma2 * g.epsilon1 * sech2 * (g.sigma1 * th + ref.velocity)
         )
-        for n in range(4):
-            self.w[n] += h * Y[n] * s2
-        self.v += h * self.kappa2 * phi2
+        if self.saturated and self._conditional:  # anti-windup: conditional integration
+            if s2 * u_raw >= 0.0:  # w's increment moves u by -Gamma Y^2 s2 h: toward 0
+                for n in range(4):
+                    self.w[n] += h * Y[n] * s2
+            if phi2 * u_raw >= 0.0:  # v's moves u by -(1/b) kappa2 phi2 h
+                self.v += h * self.kappa2 * phi2
+        else:
+            for n in range(4):
+                self.w[n] += h * Y[n] * s2
+            self.v += h * self.kappa2 * phi2
         self.last_u = u
         return u
 

@@ -255,6 +255,12 @@ def default_gains(law: type) -> dict:
 
 
 # --------------------------------------------------------------------------- the interface
+#: time constant (s) of the interface's bumpless transfer, for a law with no state to seed
+BUMPLESS_TIME_S = 0.02
+#: how far (N m) the first command after a restart may be from the held torque (round-off)
+BUMPLESS_BOUND_NM = 1e-9
+
+
 class DecentralizedLaw:
     """
     One module's decentralized control law: the interface every law implements.
@@ -267,6 +273,14 @@ class DecentralizedLaw:
     before the first step and again at each restart, then :meth:`step` once per control period
     (``period`` s). A law reports what happens to it in :attr:`events` (named
     :class:`ControllerEvent`).
+
+    Bumpless restarts (docs/derivation.md, "Restarts"). A reset with ``held_torque`` (a restart
+    after the simulator held the module's torque) makes the first command equal that torque to
+    within :data:`BUMPLESS_BOUND_NM`, clipped to the limit. A law with an integral state seeds it
+    (:attr:`bumpless` ``"state"``: it reads :attr:`seed` in its first step and sets it to None);
+    for any other law (``"offset"``), :meth:`limit` adds the difference between the held torque
+    and the law's first clipped command, decaying as ``exp(-(t - t0)/BUMPLESS_TIME_S)``. A law
+    ends its step with ``return self.limit(u_raw, t)``.
     """
 
     #: the gains, declared once (docs/controllers.md)
@@ -275,6 +289,9 @@ class DecentralizedLaw:
     TERM_NAMES: tuple[str, ...] = ()
     #: the name the law is registered under (set by the registry when it loads the law)
     kind = "law"
+    #: how a restart with a held torque is made bumpless: "state" (the law seeds an integral
+    #: state from :attr:`seed` in its first step) or "offset" (the interface's decaying offset)
+    bumpless = "offset"
 
     def __init__(self, nominal: NominalModel, gains: Mapping[str, Any], period: float):
         if not (period > 0 and math.isfinite(period)):
@@ -289,6 +306,8 @@ class DecentralizedLaw:
         self.saturated = False
         self._term_values: tuple[float, ...] = ()
         self._sat_on = False
+        self.seed: float | None = None  # the held torque a "state" law seeds from, once
+        self._transfer: list | None = None  # the offset's [t0 or None, held torque or d0]
 
     @classmethod
     def check_gains(cls, gains: dict) -> None:
@@ -305,7 +324,8 @@ class DecentralizedLaw:
         Start or restart at time t (s) from the measured state ``meas`` and reference ``ref``.
 
         ``held_torque``: the motor torque (N m) held until now, where there is one (a restart
-        after a loss); it is kept in :attr:`held_torque`.
+        after a loss); it is kept in :attr:`held_torque`, and the first command is made equal
+        to it (the class's doc, "Bumpless restarts").
         """
         self.held_torque = held_torque
         self.reset_time = t
@@ -313,6 +333,13 @@ class DecentralizedLaw:
         self.saturated = False
         self._term_values = ()
         self._sat_on = False
+        self.seed = self._transfer = None
+        if held_torque is not None:
+            held = float(held_torque)
+            if self.bumpless == "state":
+                self.seed = held
+            else:
+                self._transfer = [None, held]
 
     def step(self, meas: ModuleMeasurement, ref: JointReference, t: float) -> float:
         """Return the motor torque command (N m) of the control period starting at t (s)."""
@@ -328,7 +355,12 @@ class DecentralizedLaw:
         return dict(zip(self.TERM_NAMES, self._term_values))
 
     def limit(self, u: float, t: float) -> float:
-        """Return u (N m) clipped to the nominal torque limit; a named event when it starts."""
+        """
+        Return u (N m) clipped to the nominal torque limit; a named event when it starts.
+
+        After a restart with a held torque, an ``"offset"`` law's clipped command then gets the
+        bumpless transfer's offset, and is clipped again (the class's doc).
+        """
         lim = self.nominal.torque_limit
         self.saturated = abs(u) > lim
         if self.saturated and not self._sat_on:
@@ -339,7 +371,29 @@ class DecentralizedLaw:
             )
         self._sat_on = self.saturated
         u = u if u < lim else lim  # min(lim, u), then max(-lim, u): the builtins cost more here
+        u = u if u > -lim else -lim
+        if self._transfer is None:
+            return u
+        u = self._bumpless_offset(u, t)  # from the held torque to the law's clipped command
+        u = u if u < lim else lim
         return u if u > -lim else -lim
+
+    def _bumpless_offset(self, u: float, t: float) -> float:
+        """
+        Return u plus the decaying offset of the bumpless transfer (N m).
+
+        At the first step after the restart (time t0) the offset is the held torque minus the
+        law's clipped command, so the command is the held torque; then it decays with
+        :data:`BUMPLESS_TIME_S`, and ends once below 1e-12 N m.
+        """
+        tr = self._transfer
+        if tr[0] is None:
+            tr[0], tr[1] = t, tr[1] - u
+            return u + tr[1]
+        d = tr[1] * math.exp(-(t - tr[0]) / BUMPLESS_TIME_S)
+        if abs(d) < 1e-12:
+            self._transfer = None
+        return u + d
 
 
 def check_finite(meas: ModuleMeasurement, ref: JointReference, t: float) -> None:
