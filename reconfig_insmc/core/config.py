@@ -1,28 +1,49 @@
 """
-Loading and validation of arm descriptions (``config/*.yaml``).
+Loading of arm descriptions (``config/*.yaml``): the description's types and its assembly.
 
 An arm description names a module catalogue (true and nominal parameters per module type), the
 ordered list of modules with their mounting, the end-effector constraint, the task and the
 controller gains. :func:`load_arm_config` validates every value and raises :class:`ConfigError`
-naming the file, the key and the problem.
+naming the file, the key and the problem. The keys and the checks of each value are the schema,
+in :mod:`reconfig_insmc.core.config_schema`; this module keeps the public names (the
+dataclasses, :func:`ramped_sine`, :class:`ConfigError`, :func:`inertia_problem`).
 """
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
-import yaml
-
-from reconfig_insmc.core import registry
+from reconfig_insmc.core.config_schema import (
+    check_inertia,
+    ConfigError,
+    friction_params,
+    harmonic_drive_params,
+    KEYS_ARM,
+    KEYS_CATALOGUE,
+    KEYS_CONSTRAINT,
+    KEYS_EE,
+    KEYS_LINK,
+    KEYS_MODULE,
+    KEYS_MOTOR,
+    KEYS_MOUNT,
+    KEYS_NOMINAL,
+    KEYS_ROTOR,
+    KEYS_RULE,
+    KEYS_SIMULATION,
+    KEYS_TASK,
+    KEYS_TYPE,
+    load_yaml,
+    module_gains,
+    Node,
+)
+from reconfig_insmc.core.config_schema import inertia_problem  # noqa: F401 (public API here)
 from reconfig_insmc.core.friction import FrictionParams
 from reconfig_insmc.core.harmonic_drive import HarmonicDriveParams
-from reconfig_insmc.core.law import GainError, NominalModel
+from reconfig_insmc.core.law import NominalModel
 
 BUILTIN = {
     "a": "config_a.yaml",
@@ -30,14 +51,6 @@ BUILTIN = {
     "c3": "config_c3.yaml",
     "c6": "config_c6.yaml",
 }
-
-
-class ConfigError(ValueError):
-    """A bad arm description: the message names the file, the key and the problem."""
-
-    def __init__(self, path: Path | str, key: str, problem: str):
-        self.path, self.key, self.problem = str(path), key, problem
-        super().__init__(f"{path}: {key}: {problem}")
 
 
 def config_dir() -> Path:
@@ -203,416 +216,17 @@ class ArmConfig:
         return replace(self, simulation=replace(self.simulation, duration=float(duration)))
 
 
-# --------------------------------------------------------------------------- reading helpers
-class _Node:
-    """A mapping in a YAML file, with the dotted key path used in error messages."""
-
-    def __init__(self, path: Path, data: Any, key: str = ""):
-        self.path, self.key = path, key
-        if not isinstance(data, dict):
-            raise ConfigError(
-                path, key or "<top level>", f"must be a mapping, got {type(data).__name__}"
-            )
-        self.data = data
-
-    def _k(self, name: str) -> str:
-        return f"{self.key}.{name}" if self.key else name
-
-    def err(self, name: str, problem: str) -> ConfigError:
-        return ConfigError(self.path, self._k(name), problem)
-
-    def known(self, names: tuple[str, ...]) -> _Node:
-        """Reject keys other than ``names`` (a typo must not silently fall back to a default)."""
-        for k in self.data:
-            if k not in names:
-                close = difflib.get_close_matches(str(k), names, n=1, cutoff=0.6)
-                hint = (
-                    f"did you mean {close[0]!r}?"
-                    if close
-                    else f"expected one of {', '.join(names)}"
-                )
-                raise self.err(str(k), f"unknown key {k!r}; {hint}")
-        return self
-
-    def has(self, name: str) -> bool:
-        return name in self.data
-
-    def raw(self, name: str, default: Any = ...):
-        if name not in self.data:
-            if default is ...:
-                raise self.err(name, "missing key")
-            return default
-        return self.data[name]
-
-    def node(self, name: str, default: Any = ...) -> "_Node":
-        v = self.raw(name, default)
-        return _Node(self.path, v, self._k(name))
-
-    def str(self, name: str, default: Any = ...) -> str:
-        v = self.raw(name, default)
-        if not isinstance(v, str) or not v:
-            raise self.err(name, f"must be a non-empty string, got {v!r}")
-        return v
-
-    def float(
-        self, name: str, default: Any = ..., *, positive: bool = False, nonneg: bool = False
-    ) -> float:
-        v = self.raw(name, default)
-        return _check_float(self, name, v, positive, nonneg)
-
-    def floats(
-        self,
-        name: str,
-        length: int | None = None,
-        default: Any = ...,
-        *,
-        nonneg: bool = False,
-        positive: bool = False,
-    ) -> tuple[float, ...]:
-        v = self.raw(name, default)
-        if not isinstance(v, (list, tuple)):
-            raise self.err(name, f"must be a list of numbers, got {v!r}")
-        if length is not None and len(v) != length:
-            raise self.err(name, f"must have {length} entries, got {len(v)}")
-        return tuple(
-            _check_float(self, f"{name}[{i}]", x, positive, nonneg) for i, x in enumerate(v)
-        )
-
-    def unit3(self, name: str) -> tuple[float, float, float]:
-        v = self.floats(name, 3)
-        norm = math.sqrt(sum(x * x for x in v))
-        if abs(norm - 1.0) > 1e-9:
-            raise self.err(name, f"must be a unit vector, got norm {norm:.6g}")
-        return v  # type: ignore[return-value]
-
-
-def _check_float(n: _Node, name: str, v: Any, positive: bool, nonneg: bool) -> float:
-    if isinstance(v, str):
-        # PyYAML (YAML 1.1) reads exponents without a sign, like 1.3e4, as strings
-        try:
-            v = float(v)
-        except ValueError:
-            raise n.err(name, f"must be a number, got {v!r}") from None
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise n.err(name, f"must be a number, got {v!r}")
-    try:
-        x = float(v)
-    except OverflowError:
-        raise n.err(name, f"must be finite, got an integer of {len(str(v))} digits") from None
-    if not math.isfinite(x):
-        raise n.err(name, f"must be finite, got {v!r}")
-    if positive and not x > 0.0:
-        raise n.err(name, f"must be positive, got {x:g}")
-    if nonneg and x < 0.0:
-        raise n.err(name, f"must be non-negative, got {x:g}")
-    return x
-
-
-class _Loader(yaml.SafeLoader):
-    """yaml.SafeLoader that rejects a key given twice in one mapping (PyYAML keeps the last)."""
-
-    def construct_mapping(self, node, deep=False):
-        if isinstance(node, yaml.MappingNode):
-            seen: dict = {}
-            for key_node, _value in node.value:
-                if key_node.tag == "tag:yaml.org,2002:merge":
-                    continue
-                key = self.construct_object(key_node, deep=True)
-                try:
-                    first = seen.get(key)
-                except TypeError:  # unhashable: the base class reports it
-                    continue
-                if first is not None:
-                    raise yaml.constructor.ConstructorError(
-                        None,
-                        None,
-                        f"duplicate key {key!r} (first at line {first.line + 1})",
-                        key_node.start_mark,
-                    )
-                seen[key] = key_node.start_mark
-        return super().construct_mapping(node, deep)
-
-
-def _one_line(text: Any) -> str:
-    return " ".join(str(text).split())
-
-
-def _load_yaml(path: Path, ref: tuple[Path, str] | None = None) -> dict:
-    """Read the mapping in ``path``; ``ref``: the (file, key) naming ``path`` if it is missing."""
-
-    def unreadable(problem: str) -> ConfigError:
-        if ref is not None:
-            return ConfigError(ref[0], ref[1], f"{problem}: {path}")
-        return ConfigError(path, "<file>", problem)
-
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise unreadable("file not found") from None
-    except IsADirectoryError:
-        raise unreadable("is a directory, not a file") from None
-    except OSError as exc:
-        raise unreadable(f"cannot read ({exc.strerror})") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw.count(b"\n", 0, exc.start) + 1
-        raise ConfigError(
-            path,
-            "<file>",
-            f"not a UTF-8 text file: byte 0x{raw[exc.start]:02x} at line {line} "
-            f"(offset {exc.start}) is not valid UTF-8",
-        ) from None
-    try:
-        data = yaml.load(text, Loader=_Loader)  # a SafeLoader
-    except yaml.reader.ReaderError as exc:
-        line = text.count("\n", 0, exc.position) + 1
-        code = exc.character if isinstance(exc.character, int) else ord(exc.character)
-        raise ConfigError(
-            path,
-            "<file>",
-            f"invalid YAML at line {line}: character #x{code:04x} is not " "allowed in YAML",
-        ) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or exc
-        raise ConfigError(path, "<file>", f"invalid YAML{where}: {_one_line(problem)}") from None
-    if not isinstance(data, dict):
-        what = "the file is empty" if data is None else f"got {type(data).__name__}"
-        raise ConfigError(path, "<top level>", f"must be a mapping of keys, {what}")
-    return data
-
-
-def inertia_problem(i6: tuple[float, ...]) -> str | None:
-    """
-    Return what makes a rigid body's inertia (ixx, iyy, izz, ixy, ixz, iyz) unphysical, or None.
-
-    It must be positive definite, and its principal moments must meet the triangle inequality
-    (each at most the sum of the other two, to 1e-12 kg m^2). The eigenvalues in closed form
-    (:func:`linalg.symmetric_eigenvalues_3x3`), so a decision never depends on LAPACK's kernel.
-    """
-    from reconfig_insmc.core.linalg import symmetric_eigenvalues_3x3
-
-    ixx, iyy, izz, ixy, ixz, iyz = i6
-    a, b, c = symmetric_eigenvalues_3x3([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    if a <= 0.0:
-        return f"inertia must be positive definite, smallest eigenvalue {a:.3g}"
-    if c > a + b + 1e-12:
-        return "inertia violates the triangle inequality (not a physical body)"
-    return None
-
-
-def _inertia_positive(n: _Node, name: str, i6: tuple[float, ...]) -> None:
-    problem = inertia_problem(i6)
-    if problem:
-        raise n.err(name, problem)
-
-
-# --------------------------------------------------------------------------- parsing
-# The keys each mapping may have: anything else is an error (a misspelt optional key would
-# otherwise silently keep its default).
-_KEYS_ARM = (
-    "name",
-    "catalogue",
-    "gravity_m_s2",
-    "modules",
-    "end_effector",
-    "constraint",
-    "task",
-    "simulation",
-    "controller",
-)
-_KEYS_MODULE = ("name", "type", "mount", "controller", "law")
-_KEYS_MOUNT = ("xyz_m", "rpy_rad")
-_KEYS_EE = ("xyz_m",)
-_KEYS_CONSTRAINT = (
-    "type",
-    "normal",
-    "offset_m",
-    "amplitude_m",
-    "omega_rad_s",
-    "phase_rad",
-    "baumgarte_alpha_per_s",
-    "baumgarte_beta_per_s",
-    "ramp_s",
-)
-_KEYS_TASK = (
-    "direction",
-    "centre_m",
-    "amplitude_m",
-    "omega_rad_s",
-    "phase_rad",
-    "ramp_s",
-    "redundancy",
-    "elbow_guess_rad",
-)
-_KEYS_RULE = ("weights", "value_rad")
-_KEYS_SIMULATION = ("control_period_s", "plant_step_s", "duration_s")
-_KEYS_CATALOGUE = ("module_types",)
-_KEYS_TYPE = (
-    "description",
-    "axis",
-    "flange_xyz_m",
-    "link",
-    "rotor",
-    "gear_ratio",
-    "harmonic_drive",
-    "friction",
-    "motor",
-    "nominal",
-)
-_KEYS_LINK = ("mass_kg", "com_m", "inertia_kgm2")
-_KEYS_ROTOR = ("mass_kg", "inertia_kgm2", "transverse_inertia_kgm2")
-_KEYS_HD = ("k_f0_nm_per_rad", "c_f_per_nm", "k_w0_nm_per_rad", "c_w_per_nm")
-_KEYS_HD_TRUE = _KEYS_HD + ("kinematic_error_rad", "kinematic_error_phase_rad")
-_KEYS_FRICTION = ("b_f_nms_per_rad", "f_c_nm", "f_s_nm", "f_tau_s2_per_rad2")
-_KEYS_FRICTION_TRUE = _KEYS_FRICTION + (
-    "f_theta_nm",
-    "f_theta_cycles_per_rev",
-    "sign_velocity_rad_s",
-)
-_KEYS_MOTOR = ("torque_limit_nm",)
-_KEYS_NOMINAL = (
-    "rotor_inertia_kgm2",
-    "gear_ratio",
-    "harmonic_drive",
-    "friction",
-    "torque_limit_nm",
-)
-
-
-def _hd(n: _Node, gamma: float, with_ripple: bool) -> HarmonicDriveParams:
-    n.known(_KEYS_HD_TRUE if with_ripple else _KEYS_HD)
-    return HarmonicDriveParams(
-        k_f0=n.float("k_f0_nm_per_rad", positive=True),
-        c_f=n.float("c_f_per_nm", positive=True),
-        k_w0=n.float("k_w0_nm_per_rad", positive=True),
-        c_w=n.float("c_w_per_nm", positive=True),
-        gamma=gamma,
-        kinematic_error=n.float("kinematic_error_rad", nonneg=True) if with_ripple else 0.0,
-        kinematic_error_phase=n.float("kinematic_error_phase_rad") if with_ripple else 0.0,
-    )
-
-
-def _friction(n: _Node, true_model: bool) -> FrictionParams:
-    n.known(_KEYS_FRICTION_TRUE if true_model else _KEYS_FRICTION)
-    common = dict(
-        b_f=n.float("b_f_nms_per_rad", nonneg=True),
-        f_c=n.float("f_c_nm", nonneg=True),
-        f_s=n.float("f_s_nm", nonneg=True),
-        f_tau=n.float("f_tau_s2_per_rad2", nonneg=True),
-    )
-    if not true_model:
-        return FrictionParams(**common)
-    return FrictionParams(
-        **common,
-        f_theta=n.float("f_theta_nm", nonneg=True),
-        f_theta_cycles=n.float("f_theta_cycles_per_rev", nonneg=True),
-        sign_velocity=n.float("sign_velocity_rad_s", positive=True),
-    )
-
-
-def _law_gains(n: _Node, law: str, complete: bool) -> dict:
-    """Return the validated gains of ``law`` in the mapping ``n`` (its section ``law``)."""
-    given = n.node(law).data if n.has(law) else {}
-    try:
-        return registry.check_law_gains(law, given, complete)
-    except GainError as exc:
-        raise n.err(f"{law}.{exc.key}", exc.problem) from None
-
-
-def _laws(n: _Node) -> tuple[str, ...]:
-    """Return the installed laws, after rejecting a section of ``n`` that names none of them."""
-    names = registry.law_names()
-    n.known(names)
-    return names
-
-
-def _merge(base: dict, override: dict) -> dict:
-    out = dict(base)
-    for k, v in override.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def _in_override(override: dict, key: str) -> bool:
-    """Whether the dotted gain ``key`` (``insmc.rho_n[2]``) is set by a module's own override."""
-    d: Any = override
-    for part in key.split("."):
-        part = part.split("[", 1)[0]
-        if not isinstance(d, dict) or part not in d:
-            return False
-        d = d[part]
-    return True
-
-
-def _gains(
-    entry: _Node,
-    gains: dict,
-    gains_key: str,
-    path: Path,
-    type_name: str = "",
-    known_types: tuple[str, ...] = (),
-) -> dict:
-    """
-    Return the module's gains of every installed law: shared, ``module_types.<type>``, its own.
-
-    ``module_types`` of the gains file sets gains per module type (for every arm that uses the
-    type); a module's own ``controller:`` overrides come last. A law with a section in the
-    shared gains must give all its parameters there; a law without one runs with its declared
-    defaults, changed by the overrides. An error in an overridden value names where that value
-    was set.
-    """
-    override = entry.node("controller").data if entry.has("controller") else {}
-    gpath = Path(gains.get("__path__", path))
-    base = {k: v for k, v in gains.items() if k not in ("__path__", "module_types")}
-    per_type = _Node(gpath, gains.get("module_types", {}), _dotted(gains_key, "module_types"))
-    per_type.known(known_types)  # a misspelt type must not be ignored
-    typed = {}
-    if per_type.has(type_name):
-        tn = per_type.node(type_name)
-        _laws(tn)
-        typed = tn.data
-    if override:
-        _laws(entry.node("controller"))
-    # the shared gains are a complete set of their own (the fallback of a type without an
-    # entry): a bad shared value is an error even where a type overrides it
-    bn = _Node(gpath, base, gains_key)
-    names = _laws(bn)
-    for law in names:
-        if bn.has(law):
-            _law_gains(bn, law, complete=True)
-    g = _merge(_merge(base, typed), override)
-    gn = _Node(gpath, g, gains_key)
-    out = {}
-    for law in names:
-        try:
-            out[law] = _law_gains(gn, law, complete=bn.has(law))
-        except ConfigError as exc:
-            rel = exc.key[len(gains_key) + 1:] if gains_key else exc.key
-            if _in_override(override, rel):
-                raise entry.err(f"controller.{rel}", exc.problem) from None
-            if _in_override(typed, rel):
-                raise per_type.err(f"{type_name}.{rel}", exc.problem) from None
-            raise
-    return out
-
-
-def _dotted(prefix: str, name: str) -> str:
-    return f"{prefix}.{name}" if prefix else name
-
-
+# --------------------------------------------------------------------------- assembly
 def _module(
     path: Path,
-    entry: _Node,
+    entry: Node,
     types: dict,
     cat_path: Path,
     gains: dict,
     gains_key: str,
     type_override: dict | None = None,
 ) -> ModuleSpec:
-    entry.known(_KEYS_MODULE)
+    entry.known(KEYS_MODULE)
     name = entry.str("name")
     type_name = entry.str("type")
     if type_override and name in type_override:
@@ -623,23 +237,25 @@ def _module(
             f"unknown module type {type_name!r}; the catalogue {cat_path} has "
             f"{', '.join(sorted(map(str, types))) or 'none'}",
         )
-    t = _Node(cat_path, types[type_name], f"module_types.{type_name}").known(_KEYS_TYPE)
-    mount = entry.node("mount").known(_KEYS_MOUNT)
+    t = Node(cat_path, types[type_name], f"module_types.{type_name}").known(KEYS_TYPE)
+    mount = entry.node("mount").known(KEYS_MOUNT)
     gamma = t.float("gear_ratio", positive=True)
-    link, rotor = t.node("link").known(_KEYS_LINK), t.node("rotor").known(_KEYS_ROTOR)
+    link, rotor = t.node("link").known(KEYS_LINK), t.node("rotor").known(KEYS_ROTOR)
     inertia = link.floats("inertia_kgm2", 6)
-    _inertia_positive(link, "inertia_kgm2", inertia)
-    nom = t.node("nominal").known(_KEYS_NOMINAL)
+    check_inertia(link, "inertia_kgm2", inertia)
+    nom = t.node("nominal").known(KEYS_NOMINAL)
     nom_gamma = nom.float("gear_ratio", positive=True)
     nominal = NominalModel(
         rotor_inertia=nom.float("rotor_inertia_kgm2", positive=True),
         gear_ratio=nom_gamma,
-        harmonic_drive=_hd(nom.node("harmonic_drive"), nom_gamma, with_ripple=False),
-        friction=_friction(nom.node("friction"), true_model=False),
+        harmonic_drive=harmonic_drive_params(
+            nom.node("harmonic_drive"), nom_gamma, with_ripple=False
+        ),
+        friction=friction_params(nom.node("friction"), true_model=False),
         torque_limit=nom.float("torque_limit_nm", positive=True),
     )
     # per module type (module_types.<type> of the gains), then per module (modules[i].controller)
-    gains_by_law = _gains(entry, gains, gains_key, path, type_name, tuple(map(str, types)))
+    gains_by_law = module_gains(entry, gains, gains_key, path, type_name, tuple(map(str, types)))
     law = entry.raw("law", "")
     if law != "" and law not in gains_by_law:
         raise entry.err(
@@ -659,9 +275,9 @@ def _module(
         rotor_inertia=rotor.float("inertia_kgm2", positive=True),
         rotor_transverse_inertia=rotor.float("transverse_inertia_kgm2", positive=True),
         gear_ratio=gamma,
-        harmonic_drive=_hd(t.node("harmonic_drive"), gamma, with_ripple=True),
-        friction=_friction(t.node("friction"), true_model=True),
-        torque_limit=t.node("motor").known(_KEYS_MOTOR).float("torque_limit_nm", positive=True),
+        harmonic_drive=harmonic_drive_params(t.node("harmonic_drive"), gamma, with_ripple=True),
+        friction=friction_params(t.node("friction"), true_model=True),
+        torque_limit=t.node("motor").known(KEYS_MOTOR).float("torque_limit_nm", positive=True),
         nominal=nominal,
         gains=gains_by_law,
         law=law,
@@ -680,14 +296,14 @@ def load_arm_config(
     (the simulator assembles the arm from the module types that the running modules announce).
     """
     path = resolve_config_path(str(name_or_path))
-    top = _Node(path, _load_yaml(path)).known(_KEYS_ARM)
+    top = Node(path, load_yaml(path)).known(KEYS_ARM)
     cat_path = (path.parent / top.str("catalogue")).resolve()
-    cat = _Node(cat_path, _load_yaml(cat_path, (path, "catalogue"))).known(_KEYS_CATALOGUE)
+    cat = Node(cat_path, load_yaml(cat_path, (path, "catalogue"))).known(KEYS_CATALOGUE)
     types = cat.node("module_types").data
     gains_ref = top.raw("controller")
     if isinstance(gains_ref, str) and gains_ref:
         gpath = (path.parent / gains_ref).resolve()
-        gains = dict(_load_yaml(gpath, (path, "controller")))
+        gains = dict(load_yaml(gpath, (path, "controller")))
         gains["__path__"] = str(gpath)
         gains_key = ""
     elif isinstance(gains_ref, dict):
@@ -699,14 +315,14 @@ def load_arm_config(
         raise top.err("modules", "must be a non-empty list of modules")
     modules = tuple(
         _module(
-            path, _Node(path, m, f"modules[{i}]"), types, cat_path, gains, gains_key, module_types
+            path, Node(path, m, f"modules[{i}]"), types, cat_path, gains, gains_key, module_types
         )
         for i, m in enumerate(mods_raw)
     )
     names = [m.name for m in modules]
     if len(set(names)) != len(names):
         raise top.err("modules", f"module names must be unique, got {names}")
-    c = top.node("constraint").known(_KEYS_CONSTRAINT)
+    c = top.node("constraint").known(KEYS_CONSTRAINT)
     if c.str("type") != "moving_plane":
         raise c.err("type", f"unknown constraint type {c.raw('type')!r}; supported: moving_plane")
     constraint = PlaneConstraint(
@@ -719,7 +335,7 @@ def load_arm_config(
         baumgarte_beta=c.float("baumgarte_beta_per_s", positive=True),
         ramp=c.float("ramp_s", 0.0, nonneg=True),
     )
-    tk = top.node("task").known(_KEYS_TASK)
+    tk = top.node("task").known(KEYS_TASK)
     direction = tk.unit3("direction")
     if abs(sum(a * b for a, b in zip(direction, constraint.normal))) > 1e-9:
         raise tk.err(
@@ -732,7 +348,7 @@ def load_arm_config(
         raise tk.err("redundancy", "must be a list of {weights, value_rad}")
     redundancy = []
     for i, r in enumerate(red_raw):
-        rn = _Node(path, r, f"task.redundancy[{i}]").known(_KEYS_RULE)
+        rn = Node(path, r, f"task.redundancy[{i}]").known(KEYS_RULE)
         redundancy.append((rn.floats("weights", n), rn.float("value_rad")))
     if 2 + len(redundancy) != n:
         raise tk.err(
@@ -750,7 +366,7 @@ def load_arm_config(
         redundancy=tuple(redundancy),
         ramp=tk.float("ramp_s", 0.0, nonneg=True),
     )
-    s = top.node("simulation").known(_KEYS_SIMULATION)
+    s = top.node("simulation").known(KEYS_SIMULATION)
     sim = SimulationSpec(
         control_period=s.float("control_period_s", positive=True),
         plant_step=s.float("plant_step_s", positive=True),
@@ -769,7 +385,7 @@ def load_arm_config(
             f"must be at least one control period ({sim.control_period:g} s), "
             f"got {sim.duration:g}",
         )
-    ee = top.node("end_effector").known(_KEYS_EE)
+    ee = top.node("end_effector").known(KEYS_EE)
     return ArmConfig(
         name=top.str("name"),
         path=str(path),
