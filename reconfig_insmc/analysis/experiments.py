@@ -15,10 +15,21 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import pinocchio as pin
 
 from reconfig_insmc.core import linalg
+from reconfig_insmc.core.arm import build_arm_model
 from reconfig_insmc.core.config import ArmConfig, load_arm_config
-from reconfig_insmc.core.registry import law_names
+from reconfig_insmc.core.controllers import (
+    INSMCController,
+    INSMCGains,
+    JointReference,
+    ModuleMeasurement,
+    VGSTAGains,
+    vgsta_gains,
+)
+from reconfig_insmc.core.harmonic_drive import torque_estimate_clamped
+from reconfig_insmc.core.registry import check_law_gains, law_names
 from reconfig_insmc.core.metrics import compute_metrics
 from reconfig_insmc.core.simulation import load_timeseries, save_timeseries, simulate
 
@@ -122,8 +133,6 @@ def load_run(out: Path) -> dict:
 
 def with_gains(cfg: ArmConfig, law: str, **changes) -> ArmConfig:
     """Return ``cfg`` with ``changes`` (by parameter name) to every module's gains of ``law``."""
-    from reconfig_insmc.core.registry import check_law_gains
-
     mods = []
     for m in cfg.modules:
         g = check_law_gains(law, {**m.gains[law], **changes})
@@ -139,10 +148,6 @@ def constraint_jacobian(cfg: ArmConfig, q_link: np.ndarray) -> np.ndarray:
     On the wall n . p(q) = d(t), and the reference satisfies it too, so to first order the link
     errors obey J_n dq = 0: a 2-module arm has one free coordinate, dq1 = -(J_n2/J_n1) dq2.
     """
-    import pinocchio as pin
-
-    from reconfig_insmc.core.arm import build_arm_model
-
     arm = build_arm_model(cfg, with_rotors=False)
     model, data = arm.model, arm.model.createData()
     normal = np.asarray(cfg.constraint.normal, dtype=float)
@@ -419,8 +424,6 @@ def friction_estimates(cfg: ArmConfig, arrays: dict) -> dict:
     ds2/dt + k3 sat(s2/eps_s) + kappa1 phi1(s2) + int kappa2 phi2 (rad/s^2), i.e. everything
     the reaching and super-twisting terms of eq. (29), (35) work against.
     """
-    from reconfig_insmc.core.controllers import INSMCController, JointReference, ModuleMeasurement
-
     h = cfg.simulation.control_period
     ctrls = [INSMCController(m.nominal, m.gains["insmc"], h) for m in cfg.modules]
     gam = np.array([m.gains["insmc"]["adaptation_gain"][:3] for m in cfg.modules])
@@ -467,8 +470,6 @@ def vgsta_bound(cfg: ArmConfig, replay: dict, s2_level: float = 1e-3) -> list[di
     over epsilon2 (rho_v = zeta1 = phi = 1), and the torque kappa1 b^-1 |s2|^(1/2) at
     |s2| = ``s2_level`` rad/s, against the shipped kappa1 and the torque limit.
     """
-    from reconfig_insmc.core.controllers import INSMCGains, VGSTAGains, vgsta_gains
-
     h = cfg.simulation.control_period
     d = replay["perturbation"]
     skip = min(len(d) - 2, int(round(1.0 / h)))
@@ -508,8 +509,6 @@ def torque_estimate_errors(cfg: ArmConfig, arrays: dict) -> list[dict]:
     cannot see is left) and ``parameters`` (nominal against true parameters, both with the true
     tau_w).
     """
-    from reconfig_insmc.core.controllers import torque_estimate_clamped as est
-
     out = []
     for i, m in enumerate(cfg.modules):
         g = m.gear_ratio
@@ -518,9 +517,9 @@ def torque_estimate_errors(cfg: ArmConfig, arrays: dict) -> list[dict]:
         tau = arrays["tau_fc"][:, i]
         tw = tau / g
         true_hd, nom_hd = m.harmonic_drive, m.nominal.harmonic_drive
-        ctrl = np.array([est(x, w, nom_hd)[0] for x, w in zip(tors, u_last)])
-        ripple = np.array([est(x, w, true_hd)[0] for x, w in zip(tors, tw)])
-        nominal = np.array([est(x, w, nom_hd)[0] for x, w in zip(tors, tw)])
+        ctrl = np.array([torque_estimate_clamped(x, w, nom_hd)[0] for x, w in zip(tors, u_last)])
+        ripple = np.array([torque_estimate_clamped(x, w, true_hd)[0] for x, w in zip(tors, tw)])
+        nominal = np.array([torque_estimate_clamped(x, w, nom_hd)[0] for x, w in zip(tors, tw)])
         ref = max(float(np.sqrt(np.mean(tau**2))), 1e-300)
 
         def rel(x):
@@ -549,6 +548,7 @@ def make_report(
     for the in-process variants; ``configs[cfg]`` the ArmConfig (for the constraint tie and the
     adaptation replay).
     """
+    # matplotlib takes ~0.6 s to import; only the report draws
     from reconfig_insmc.analysis.plotting import (
         adaptation_figure,
         constraint_figure,

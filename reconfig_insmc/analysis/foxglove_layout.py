@@ -19,9 +19,13 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 LAYOUT_NAME = "reconfig_insmc.json"
 SCRIPT_PREFIX = "/studio_script/"
@@ -34,12 +38,11 @@ def layout_path() -> Path:
     if here.is_file():
         return here
     try:
+        # optional: a pip install without ROS has no ament index (the except below)
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory("reconfig_insmc")) / "foxglove" / LAYOUT_NAME
     except Exception:  # noqa: BLE001 - no ament index: the prefix's share/
-        import sys
-
         return Path(sys.prefix) / "share" / "reconfig_insmc" / "foxglove" / LAYOUT_NAME
 
 
@@ -203,9 +206,6 @@ def script_values(output: str, messages: dict[str, list]) -> dict[str, list]:
 
 def read_topics(mcap: str | Path, topics) -> dict[str, list]:
     """Return ``{topic: [(log_time_ns, decoded message)]}`` of a recording, for these topics."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
     out: dict[str, list] = {t: [] for t in topics}
     with open(mcap, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -225,7 +225,7 @@ def draw_layout_figure(
     axis (the y axis for configurations A and B); each plot panel is drawn from its series;
     the diagnostics panel lists every status name with its last level and message.
     """
-    import matplotlib
+    import matplotlib  # ~0.6 s to import; only the figure needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -332,8 +332,6 @@ def main(argv: list[str] | None = None) -> int:
 
     A missing or unreadable recording prints one line ``error: ...`` and exits 2.
     """
-    import sys
-
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 2:
         print("error: usage: python -m reconfig_insmc.analysis.foxglove_layout RUN.mcap OUT.png",

@@ -12,6 +12,7 @@ the MCAP metadata record ``reconfig_insmc.run``.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -19,16 +20,19 @@ import numpy as np
 
 from reconfig_insmc.bag import json_of, PathLike, read_messages, read_run_meta, resolve_input
 from reconfig_insmc.core import linalg
+from reconfig_insmc.core.config import ramped_sine
 from reconfig_insmc.core.interfaces import (
     CONSTRAINT_FORCE,
     EE_ACTUAL,
     EE_DESIRED,
+    interface_version,
     JOINT_STATES,
     module_topics,
     RUN_META_RECORD,
     RUN_STATUS,
     stamp_to_ns,
 )
+from reconfig_insmc.core.metrics import compute_metrics
 
 __all__ = [
     "arrays_from_mcap",
@@ -204,8 +208,6 @@ def _reference_row(msg):
 
 def _chunked(meta: Dict[str, Any]) -> bool:
     """Tell whether the run's references went ahead in chunks (interface version 2 on)."""
-    from reconfig_insmc.core.interfaces import interface_version
-
     return interface_version(meta) >= 2
 
 
@@ -443,8 +445,6 @@ def _assemble(
 
 
 def _wall(c: Dict[str, Any], t: np.ndarray) -> np.ndarray:
-    from reconfig_insmc.core.config import ramped_sine
-
     args = [float(c[k]) for k in CONSTRAINT_KEYS]
     return np.array([ramped_sine(float(tk), *args)[0] for tk in t])
 
@@ -469,8 +469,6 @@ def metrics_from_recording(
     arrays: Dict[str, np.ndarray], meta: Dict[str, Any], events: List[Dict[str, Any]]
 ) -> Dict[str, Any]:
     """Return the metrics.json document of a recorded run (as ``experiments.metrics_for``)."""
-    from reconfig_insmc.core.metrics import compute_metrics
-
     return compute_metrics(
         arrays,
         config=str(meta["config"]),
@@ -490,8 +488,7 @@ def plot_mcap(path: PathLike, out_dir: PathLike) -> Dict[str, Any]:
 
     Returns the metrics. Raises ``ValueError`` (see :func:`arrays_from_mcap`).
     """
-    import re
-
+    # matplotlib takes ~0.6 s to import; only the figures need it
     from reconfig_insmc.analysis.plotting import constraint_figure, error_torque_figure
 
     arrays, meta, events = arrays_from_mcap(path)

@@ -221,6 +221,7 @@ def inertia_problem(i6: tuple[float, ...]) -> str | None:
     (each at most the sum of the other two, to 1e-12 kg m^2). The eigenvalues in closed form
     (:func:`linalg.symmetric_eigenvalues_3x3`), so a decision never depends on LAPACK's kernel.
     """
+    # numpy (via linalg) takes ~0.14 s, more than all else here; launch_plan, runner need not
     from reconfig_insmc.core.linalg import symmetric_eigenvalues_3x3
 
     ixx, iyy, izz, ixy, ixz, iyz = i6
