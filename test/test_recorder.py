@@ -1,5 +1,5 @@
 """
-The mcap_recorder node and mcap_analysis against a synthetic run published with the contract's QoS.
+The mcap_recorder node and analysis.recordings: a synthetic run published with the contract's QoS.
 
 Every ROS process runs in its own process with its own ROS_DOMAIN_ID (150-169); the test process
 itself never initialises rclpy (it only serializes/deserializes messages).
@@ -352,7 +352,7 @@ def test_bad_parameters_exit_2_without_traceback(tmp_path, params, needle):
     assert not (tmp_path / "bag").exists()
 
 
-# ------------------------------------------------------------------ mcap_analysis errors (no ROS)
+# ----------------------------------------------------------- analysis.recordings errors (no ROS)
 def _synthetic_bag(path, steps, skip=None, meta=True):
     from geometry_msgs.msg import PointStamped, WrenchStamped
     from sensor_msgs.msg import JointState

@@ -385,7 +385,8 @@ def test_remount_a_to_b_uses_each_episodes_parameters(tmp_path, rec_ab):
 
 
 def test_announcement_choice_by_file_position():
-    from reconfig_insmc.verify import Announcement, Episode, VerifyInputError, _announcement_for
+    from reconfig_insmc.verify import Announcement, Episode, VerifyInputError
+    from reconfig_insmc.verify import announcement_for as _announcement_for
 
     p = {"insmc.k1": 1.0}
     old, new = "1-0", "2-0"
@@ -471,7 +472,7 @@ def test_only_a_chunk_that_starts_a_reference_episode_is_waited_for():
     import struct
     import types
 
-    from reconfig_insmc.verify import _Replay
+    from reconfig_insmc.verify import Replay as _Replay
 
     log = []
 
