@@ -224,7 +224,31 @@ def cmd_run(args) -> int:
     )
     for text in m.get("faults", []):
         print(f"error: the run finished with a fault: {text}", file=sys.stderr)
-    return 1 if m.get("aborted") or m.get("faults") else 0
+    return run_exit_code(m)
+
+
+def run_exit_code(m: dict) -> int:
+    """
+    Return ``run``'s exit code for the metrics of a run that went to its end or aborted.
+
+    1: the plant stopped the run early; 3 (``degraded``): every step ran, but a module was lost
+    and never rejoined (``lost``: the module, and from when to when); 1: a module node died
+    (``faults``), even though it was replaced; 0: none of these.
+    """
+    from reconfig_insmc.runner import EXIT_DEGRADED
+
+    if m.get("aborted"):
+        return 1
+    if m.get("status") == "degraded":
+        for g in m.get("lost", []):
+            if g.get("t_rejoined") is None:
+                print(
+                    f"warning: degraded run: module {g['module']} lost at t = "
+                    f"{g['t_lost']:g} s and never rejoined",
+                    file=sys.stderr,
+                )
+        return EXIT_DEGRADED
+    return 1 if m.get("faults") else 0
 
 
 def cmd_plot(args) -> int:

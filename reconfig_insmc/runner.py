@@ -36,6 +36,12 @@ DOMAIN_RANGE = range(1, 101)  # ROS_DOMAIN_ID values the runner hands out
 LOCK_DIR = Path(tempfile.gettempdir()) / "reconfig_insmc_domains"
 
 
+#: the simulator's exit codes of a run that went to its end: 0, and 3 (``degraded``: a module
+#: was lost and never rejoined; ``reconfig_insmc.ros.common.EXIT_DEGRADED``)
+SIM_DONE = (0, 3)
+#: ``reconfig-insmc run``'s exit code of a degraded run
+EXIT_DEGRADED = 3
+
 #: how the nodes of a run are spread over processes (``run(processes=...)``)
 PROCESSES = ("per-node", "one")
 
@@ -662,7 +668,7 @@ def _wait(
                 faults.append(text)
                 print(f"warning: {text}", file=sys.stderr, flush=True)
                 continue
-            if p is sim and code == 0:
+            if p is sim and code in SIM_DONE:
                 continue
             if p is recorder and code == 0 and sim.popen.poll() is not None:
                 return
@@ -671,7 +677,7 @@ def _wait(
                 f"{what} {p.label!r} (pid {p.pid}) {_describe_exit(code)}; "
                 f"log {p.log}:\n{_tail(p.log)}"
             )
-        if sim.popen.poll() == 0 and recorder.popen.poll() == 0:
+        if sim.popen.poll() in SIM_DONE and recorder.popen.poll() in SIM_DONE:
             return
         if time.monotonic() > end:
             raise RunError(
@@ -712,10 +718,13 @@ def _metrics_from_recording(
         k: _num(v)
         for k, v in status.items()
         if not k.startswith(interfaces.COUNT_PREFIX)
-        and k not in ("events", "controllers", "aborted", "episodes")
+        and k not in ("events", "controllers", "aborted", "episodes", "lost")
     }
     extra = {
         "backend": "ros",
+        "status": status.get("state"),  # finished, degraded or failed
+        # each loss of a module: {"module", "t_lost", "t_rejoined" (None: never)} (s)
+        "lost": json.loads(status.get("lost") or "[]"),
         "mode": status.get("mode"),
         "domain_id": domain_id,
         "run_wall_time_s": wall,

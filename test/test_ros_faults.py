@@ -29,13 +29,14 @@ def _fake_module_run(
     answered=ANSWERED,
     config="a",
     steps=STEPS,
-    expect_sim=0,
+    expect_sim=3,
 ):
     """
     Run joint1's real node and a fake joint2 that answers ``answered`` states, then is silent.
 
     The fake answers with ``effort``. Return (events, joint2's applied torques, last
-    /run_status values).
+    /run_status values). ``expect_sim``: the simulator's exit code; by default 3, a degraded
+    run (joint2 is lost and nothing replaces it).
     """
     cfg = load_arm_config(config).with_duration(steps * 1e-3)
     env = ros_env(domain_id)
@@ -121,8 +122,8 @@ def _fake_module_run(
 
 
 def _silent_module_run(tmp_path, policy, domain_id):
-    events, applied, _ = _fake_module_run(tmp_path, policy, domain_id)
-    return events, applied
+    events, applied, values = _fake_module_run(tmp_path, policy, domain_id)
+    return events, applied, values
 
 
 def test_a_non_finite_command_is_refused_by_the_simulator(tmp_path):
@@ -133,7 +134,11 @@ def test_a_non_finite_command_is_refused_by_the_simulator(tmp_path):
     ), events
     assert [e["kind"] for e in events if e["module"] == "joint2"].count("module_lost") == 1
     assert len(applied) == STEPS and np.all(applied == 0.0)  # never applied: held 0 N m throughout
-    assert values["state"] == "finished"
+    # every step ran, without joint2 from its first refused command on: degraded, not finished
+    assert values["state"] == "degraded"
+    assert json.loads(values["lost"]) == [
+        {"module": "joint2", "t_lost": pytest.approx(0.0, abs=2e-3), "t_rejoined": None}
+    ]
 
 
 def test_the_plant_leaving_its_domain_ends_the_run_with_a_named_event(tmp_path):
@@ -184,7 +189,9 @@ def rc_root():
 
 @pytest.mark.parametrize("policy,held", [("hold", EFFORT), ("brake", 0.0)])
 def test_a_silent_module_fires_the_timeout_policy_as_an_event(tmp_path, policy, held):
-    events, applied = _silent_module_run(tmp_path, policy, 141 if policy == "hold" else 142)
+    events, applied, values = _silent_module_run(
+        tmp_path, policy, 141 if policy == "hold" else 142
+    )
     # the first step without an answer times out and the module is lost: the simulator waits
     # no more for it, and applies the policy until it answers again
     timeouts = [e for e in events if e["kind"] == "lockstep_timeout"]
@@ -198,6 +205,12 @@ def test_a_silent_module_fires_the_timeout_policy_as_an_event(tmp_path, policy, 
         applied[:ANSWERED], EFFORT
     )  # joint2's motor torque, answered steps
     np.testing.assert_array_equal(applied[ANSWERED:], held)  # then the policy
+    # the run ran every step, but never got joint2 back: degraded (the simulator exits 3),
+    # with the module and the time of its loss, and no rejoin
+    assert values["state"] == "degraded" and int(values["steps"]) == STEPS
+    assert json.loads(values["lost"]) == [
+        {"module": "joint2", "t_lost": lost[0]["t"], "t_rejoined": None}
+    ]
 
 
 def test_a_module_refuses_bad_input_by_name_and_never_commands_beyond_its_limit(tmp_path):

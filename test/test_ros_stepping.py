@@ -1007,3 +1007,40 @@ def test_an_episode_waits_for_its_first_chunks_to_be_acknowledged_only_after_ste
     )
     ps.PlantSimulator.begin_episode(sim, k, "why")
     assert log == [("sent", 0)] + [("wait", ("p1", "p2"))] * waits + [("status",)]
+
+
+def test_losses_are_paired_with_their_rejoins_and_a_loss_left_open_degrades_the_run():
+    """
+    ``lost`` lists each loss with the module's next rejoin; one without a rejoin: degraded.
+
+    The run's end state and ``run``'s exit code follow the README's table: a plant abort
+    fails (1) whatever else, an open loss degrades (3), a dead node that was replaced is a
+    fault (1).
+    """
+    from reconfig_insmc.cli import run_exit_code
+    from reconfig_insmc.core.plant import PlantEvent
+    from reconfig_insmc.ros.plant_simulator import final_state
+    from reconfig_insmc.ros.sim_episodes import Episodes
+
+    ep = Episodes(lambda e: None)
+    ep.events = [
+        PlantEvent(1.0, "module_lost", "joint2", "no command"),
+        PlantEvent(1.5, "module_lost", "joint1", "no command"),
+        PlantEvent(2.0, "module_rejoined", "joint2", "answers again"),
+        PlantEvent(3.0, "module_lost", "joint2", "no command"),
+        PlantEvent(3.5, "module_rejoined", "joint1", "answers again"),
+        PlantEvent(4.0, "module_rejoined", "joint3", "never lost: no pair"),
+    ]
+    lost = ep.lost_intervals()
+    assert lost == [
+        {"module": "joint2", "t_lost": 1.0, "t_rejoined": 2.0},
+        {"module": "joint1", "t_lost": 1.5, "t_rejoined": 3.5},
+        {"module": "joint2", "t_lost": 3.0, "t_rejoined": None},
+    ]
+    assert final_state({}, lost) == "degraded"
+    assert final_state({}, lost[:2]) == "finished"
+    assert final_state({"aborted": {"kind": "hd_overload"}}, lost) == "failed"
+    assert run_exit_code({"status": "degraded", "lost": lost}) == 3
+    assert run_exit_code({"status": "degraded", "lost": lost, "aborted": True}) == 1
+    assert run_exit_code({"status": "finished", "faults": ["joint2 killed"]}) == 1
+    assert run_exit_code({"status": "finished", "lost": lost[:2]}) == 0

@@ -58,6 +58,9 @@ COUNT_PREFIX = "count:"  #: /run_status values: count:<topic> = messages publish
 PLANT_EVENT_PREFIX = "plant_simulator/"  #: /diagnostics status names of the plant's events
 PLANT_STATUS = "plant_simulator/plant"  #: the plant's periodic status (not an event)
 LEAVING = "leaving"  #: message of the last /modules announcement of a module that stops
+#: the final ``/run_status`` messages: every step run (``finished``), every step run but a
+#: module lost and not rejoined (``degraded``), or the run stopped early (``failed``)
+FINAL_RUN_STATES = ("finished", "degraded", "failed")
 PARAM_PREFIX = "param:"  #: /modules announcement values: param:<name> = JSON value
 
 

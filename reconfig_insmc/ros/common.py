@@ -265,6 +265,9 @@ def stop_signals():
 
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: the simulator (and ``reconfig-insmc run``): every step run, but a module was lost and never
+#: rejoined (``/run_status`` ``degraded``)
+EXIT_DEGRADED = 3
 
 
 def realtime_scheduling(node, priority: int) -> bool:

@@ -21,11 +21,11 @@ latched, on ``~/matched`` (``/mcap_recorder/matched``) a ``DiagnosticStatus`` wh
 0.1 s of a change). A sender waits until its topics are listed with >= 1 (see
 :func:`matched_counts`) before the first message.
 
-It stops when ``/run_status`` says ``finished`` or ``failed`` and it has written at least the
-``count:<topic>`` messages announced there for every topic it records (exit 0), or when
-``finish_timeout_s`` of wall time has passed since that status without that (it logs the short
-topics, exit 1). SIGINT/SIGTERM close the file cleanly (exit 0, with a warning). A bad parameter
-prints one line ``mcap_recorder: error: ...`` and exits 2.
+It stops when ``/run_status`` says ``finished``, ``degraded`` or ``failed`` and it has written
+at least the ``count:<topic>`` messages announced there for every topic it records (exit 0),
+or when ``finish_timeout_s`` of wall time has passed since that status without that (it logs
+the short topics, exit 1). SIGINT/SIGTERM close the file cleanly (exit 0, with a warning). A bad
+parameter prints one line ``mcap_recorder: error: ...`` and exits 2.
 
 Usage (the JSON must reach rcl as a YAML *string*, hence the quotes; see :func:`ros_args`)::
 
@@ -55,7 +55,7 @@ from reconfig_insmc.bag.run_meta import add_run_meta, RUN_META_RECORD
 
 NODE_NAME = "mcap_recorder"
 EXIT_OK, EXIT_SHORT, EXIT_USAGE = 0, 1, 2
-FINAL_STATES = ("finished", "failed")
+FINAL_STATES = interfaces.FINAL_RUN_STATES
 MATCHED_PREFIX = "matched:"
 MATCHED_TOPIC = "~/matched"  #: /mcap_recorder/matched with the default node name
 

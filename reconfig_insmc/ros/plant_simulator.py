@@ -516,8 +516,9 @@ class PlantSimulator(Node):
     # ------------------------------------------------------------------ publishing
     def status(self, state: str, values: dict | None = None) -> None:
         """Publish the run's state on the latched ``/run_status``."""
+        level = {"failed": DiagnosticStatus.ERROR, "degraded": DiagnosticStatus.WARN}
         s = DiagnosticStatus(
-            level=DiagnosticStatus.OK if state != "failed" else DiagnosticStatus.ERROR,
+            level=level.get(state, DiagnosticStatus.OK),
             name=NODE_NAME,
             hardware_id=self.p.get("config", ""),
             message=state,
@@ -765,7 +766,9 @@ class PlantSimulator(Node):
         )
         values["controllers"] = json.dumps(self.controllers)
         values["lost_modules"] = ",".join(sorted(self.modules.lost))
-        self.status("finished" if not result.get("aborted") else "failed", values)
+        lost = self.episodes.lost_intervals()
+        values["lost"] = json.dumps(lost)
+        self.status(final_state(result, lost), values)
 
     # ------------------------------------------------------------------ the process
     def run_process(self, stop: list, executor=None) -> int:
@@ -812,6 +815,15 @@ class PlantSimulator(Node):
                 file=sys.stderr,
             )
             code = rc.EXIT_FAILED
+        elif final_state(result, self.episodes.lost_intervals()) == "degraded":
+            for g in self.episodes.lost_intervals():
+                if g["t_rejoined"] is None:
+                    print(
+                        f"{NODE_NAME}: warning: degraded: module {g['module']} lost at "
+                        f"t = {g['t_lost']:.4f} s and not rejoined",
+                        file=sys.stderr,
+                    )
+            code = rc.EXIT_DEGRADED
         self.flush_publishers(timeout_s=10.0)  # every message acknowledged before we exit
         return code
 
@@ -826,6 +838,18 @@ class PlantSimulator(Node):
         if self.ex is not None and not self.shares_executor:
             self.ex.shutdown(timeout_sec=1.0)
         return code
+
+
+def final_state(result: dict, lost: list[dict]) -> str:
+    """
+    Return the run's last ``/run_status``: ``failed``, ``degraded`` or ``finished``.
+
+    ``failed``: the run stopped early (``result["aborted"]``); ``degraded``: it ran every step,
+    but a module lost on the way never rejoined (``lost``: :meth:`Episodes.lost_intervals`).
+    """
+    if result.get("aborted"):
+        return "failed"
+    return "degraded" if any(g["t_rejoined"] is None for g in lost) else "finished"
 
 
 def main(args=None) -> int:

@@ -102,3 +102,20 @@ class Episodes:
     def count(self) -> int:
         """Return how many events the run has had so far."""
         return len(self.events) + sum(len(pe) for _, pe in self._plant)
+
+    def lost_intervals(self) -> list[dict]:
+        """
+        Return each time a module was out of the arm's loop: lost, and rejoined or not.
+
+        One dict per ``module_lost`` event, in order: ``module``, ``t_lost`` (s, run time) and
+        ``t_rejoined`` (s, the module's next ``module_rejoined``; None if it never rejoined).
+        """
+        out: list[dict] = []
+        open_: dict[str, dict] = {}
+        for e in self.events:
+            if e.kind == "module_lost":
+                open_[e.module] = {"module": e.module, "t_lost": e.t, "t_rejoined": None}
+                out.append(open_[e.module])
+            elif e.kind == "module_rejoined" and e.module in open_:
+                open_.pop(e.module)["t_rejoined"] = e.t
+        return out
