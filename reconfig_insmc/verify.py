@@ -26,8 +26,9 @@ parameters.
 A recorded step without a command of a module (the module was lost or refused the step) must stay
 without an answer in the replay too; an answer there is a divergence.
 
-Only recordings of the current interface version (``core.interfaces.INTERFACE_VERSION``, in the
-run description) are verified; an older one is refused with one line (exit 2).
+Only recordings of interface version 2 or the current one (``core.interfaces.INTERFACE_VERSION``,
+in the run description; ``VERIFIABLE_VERSIONS``) are verified; an older one is refused with one
+line (exit 2).
 
 Exit codes: 0 every command equal, 1 a divergence (or a module that does not answer, or a node
 that fails), 2 bad input (no such file, not a run recording, no module announcements).
@@ -58,6 +59,9 @@ from reconfig_insmc.core.interfaces import (
 from reconfig_insmc.core.interfaces import MODULES as MODULES_TOPIC
 
 EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT = 0, 1, 2
+#: the interface versions whose recordings a replay can check: 3 changed the announcements
+#: and the held module's state, not the steps a replay feeds the module nodes
+VERIFIABLE_VERSIONS = (2, INTERFACE_VERSION)
 ANSWER_TIMEOUT_S = 5.0  #: wall-clock limit for a module's command of one step
 SILENT_GRACE_S = 0.5  #: a step recorded without a command: how long the replay must stay silent
 START_TIMEOUT_S = 60.0  #: limit for fresh nodes to announce themselves and match
@@ -143,10 +147,11 @@ def load_recording(path) -> Recording:
     from rclpy.serialization import deserialize_message
 
     version = interface_version(meta)
-    if version != INTERFACE_VERSION:
+    if version not in VERIFIABLE_VERSIONS:
         raise VerifyInputError(
             f"{file}: recorded with interface version {version}; replay --verify checks "
-            f"version {INTERFACE_VERSION} recordings only (info and plot read it)"
+            f"version {' and '.join(map(str, VERIFIABLE_VERSIONS))} recordings only (info and "
+            "plot read it)"
         )
     from trajectory_msgs.msg import JointTrajectory
 

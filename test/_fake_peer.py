@@ -1,8 +1,10 @@
 """
 A stand-in ROS peer for the fault tests (run as a separate process; prints one JSON line).
 
-    python _fake_peer.py module NAME INDEX TYPE ANSWER_STEPS EFFORT
-        announces a module, answers the first ANSWER_STEPS states with EFFORT, then stays silent.
+    python _fake_peer.py module NAME INDEX TYPE ANSWER_STEPS EFFORT [VERSION]
+        announces a module, answers the first ANSWER_STEPS states with EFFORT, then stays silent;
+        VERSION: the interface version it announces (default: the current one; "none": no
+        version, as versions 1 and 2 announced).
     python _fake_peer.py simulator NAME
         feeds module NAME the states and references of FEED (good ones and bad ones); reports
         the module's commands and diagnostics.
@@ -28,7 +30,7 @@ def spin_for(node, seconds, until=lambda: False):
         rclpy.spin_once(node, timeout_sec=0.02)
 
 
-def fake_module(name, index, type_name, answer_steps, effort):
+def fake_module(name, index, type_name, answer_steps, effort, version=None):
     node = Node("controller", namespace=f"/{name}")
     pub = node.create_publisher(JointState, interfaces.COMMAND, rc.STEP_QOS)
     answered = [0]
@@ -57,6 +59,9 @@ def fake_module(name, index, type_name, answer_steps, effort):
         ),
         KeyValue(key="instance", value=f"fake-{time.time_ns()}"),
     ]
+    version = str(interfaces.INTERFACE_VERSION) if version is None else version
+    if version != "none":
+        s.values.append(KeyValue(key=interfaces.INTERFACE_VERSION_KEY, value=version))
     ann.publish(s)
     print(json.dumps({"ready": True}), flush=True)
     spin_for(node, 120.0)
@@ -125,7 +130,8 @@ if __name__ == "__main__":
     try:
         if sys.argv[1] == "module":
             fake_module(
-                sys.argv[2], int(sys.argv[3]), sys.argv[4], int(sys.argv[5]), float(sys.argv[6])
+                sys.argv[2], int(sys.argv[3]), sys.argv[4], int(sys.argv[5]), float(sys.argv[6]),
+                *sys.argv[7:8],
             )
         else:
             fake_simulator(sys.argv[2])

@@ -30,6 +30,8 @@ def _fake_module_run(
     config="a",
     steps=STEPS,
     expect_sim=3,
+    version=None,
+    startup_timeout=60.0,
 ):
     """
     Run joint1's real node and a fake joint2 that answers ``answered`` states, then is silent.
@@ -77,6 +79,7 @@ def _fake_module_run(
                     "hd17_elbow",
                     str(answered),
                     str(effort),
+                    *([version] if version is not None else []),
                 ],
                 env,
                 tmp_path,
@@ -98,7 +101,7 @@ def _fake_module_run(
                 "-p",
                 f"timeout_policy:={policy}",
                 "-p",
-                "startup_timeout_s:=60.0",
+                f"startup_timeout_s:={float(startup_timeout)}",
             ],
             env,
             tmp_path,
@@ -112,13 +115,46 @@ def _fake_module_run(
     status = [m for _, _, _, m in read_messages(bag, topics=[interfaces.RUN_STATUS])][-1]
     values = {kv.key: kv.value for kv in status.values}
     values["state"] = status.message
-    events = json.loads(values["events"])
+    events = json.loads(values.get("events", "[]"))  # none if the run never started
     applied = np.array(
         [list(m.effort)[3] for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])]
     )
     if expect_sim:
         values["stderr"] = sim.stderr()
     return events, applied, values
+
+
+@pytest.mark.parametrize("version", ["2", "none"])
+def test_a_module_of_another_interface_version_is_refused_at_once(tmp_path, version):
+    """
+    A module that announces another interface version (or none) is refused when it announces.
+
+    An event ``module_refused`` (ERROR on ``/diagnostics``) and a log line name both versions
+    at once; the module never joins the arm, so this run, which needs it, cannot start: the
+    simulator stops after ``startup_timeout_s`` naming the refusal, exit 2.
+    """
+    events, applied, values = _fake_module_run(
+        tmp_path, "hold", 148 if version == "2" else 149, expect_sim=2, version=version,
+        startup_timeout=6.0,
+    )
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    assert values["state"] == "failed" and events == []
+    shown = "2" if version == "2" else "none"
+    refused = [
+        s
+        for _, _, _, m in read_messages(tmp_path / "run.mcap", topics=[interfaces.DIAGNOSTICS])
+        for s in m.status
+        if s.name == "plant_simulator/module_refused"
+    ]
+    assert len(refused) == 1 and refused[0].hardware_id == "joint2", refused
+    assert refused[0].level == DiagnosticStatus.ERROR
+    text = f"speaks interface version {shown}"
+    assert text in refused[0].message and "this simulator speaks version 3" in refused[0].message
+    err = values["stderr"]
+    assert text in err, err  # the log line
+    assert "joint2 (refused: interface version " + shown in err and "Traceback" not in err, err
+    assert len(applied) == 0  # no step ran
 
 
 def _silent_module_run(tmp_path, policy, domain_id):

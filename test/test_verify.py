@@ -450,7 +450,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path, rec_a):
     old = tmp_path / "old" / "run.mcap"
     rewrite_mcap(rec_a, old, lambda topic, data: data, meta_edit=_as_version_1)
     line = _one_error_line(verify(tmp_path, old, name="old"))
-    assert "interface version 1" in line and "version 2 recordings only" in line, line
+    assert "interface version 1" in line and "version 2 and 3 recordings only" in line, line
     info = cli(tmp_path, "info_old", "info", str(old))
     assert info.popen.returncode == 0 and "Traceback" not in info.stderr(), info.logs()
     assert "--verify-steps" in _one_error_line(

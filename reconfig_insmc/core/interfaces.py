@@ -37,7 +37,9 @@ ROBOT_DESCRIPTION = "/robot_description"  # std_msgs/String (latched): URDF of t
 #: 1: one reference message per module and step (header.stamp = t_k, one point).
 #: 2: the reference goes ahead in chunks (header.stamp = the episode's start, one point per
 #:    step, sample time = header.stamp + time_from_start); per step only state and command.
-INTERFACE_VERSION = 2
+#: 3: a module's announcement on /modules carries ``interface_version`` (the simulator refuses
+#:    a module of another version); the step topics are those of version 2.
+INTERFACE_VERSION = 3
 INTERFACE_VERSION_KEY = "interface_version"
 REFERENCE_CHUNK_STEPS = 100  #: samples per reference chunk the simulator sends
 

@@ -50,6 +50,7 @@ from reconfig_insmc.core.module_params import (
 
 NODE_NAME = "module_controller"
 ANNOUNCED = "module announcement"  #: message of an announcement of a module that is running
+VERSION_KEY = interfaces.INTERFACE_VERSION_KEY  #: the announcement's interface version
 
 
 def _describe(name: str) -> str:
@@ -194,6 +195,7 @@ class ModuleController(Node):
             message=message,
         )
         s.values = [
+            KeyValue(key=VERSION_KEY, value=str(interfaces.INTERFACE_VERSION)),
             KeyValue(key="index", value=str(self.index)),
             KeyValue(key="type", value=self.type_name),
             KeyValue(key="controller", value=self.kind),

@@ -158,7 +158,8 @@ class PlantSimulator(Node):
         #: callback on each state
         self.local_state_subs: list = []
         self.stop: list = []  # a signal's name once SIGINT or SIGTERM arrived
-        self.modules = ModuleSet(self.get_logger())
+        self.k_now = 0  # the step the run is at (for the time of events between steps)
+        self.modules = ModuleSet(self.get_logger(), self.refuse_module)
         self.create_subscription(
             DiagnosticStatus, interfaces.MODULES, self.modules.on_announce, rc.RECORDER_LATCHED_QOS
         )
@@ -233,6 +234,22 @@ class PlantSimulator(Node):
         self.cmd_wall = [0.0] * len(names)  # perf_counter time cmd_u was taken (s)
         self._drain = 4 * len(names) + 4  # callbacks taken per missed deadline
         self.taken_directly = 0  # by spin_until(direct=True): their events are still queued
+
+    def refuse_module(self, name: str, version: str, instance: str) -> None:
+        """
+        Refuse a module node of another interface version: an event and a log line, at once.
+
+        Its announcement is not kept (:class:`ModuleSet`), so it is never part of the arm; a
+        run that needed it fails to start, naming the refusal.
+        """
+        h = self.layout.simulation.control_period
+        text = (
+            f"module {name} (instance {instance or '?'}) speaks interface version {version}; "
+            f"this simulator speaks version {interfaces.INTERFACE_VERSION}: refused"
+        )
+        self.get_logger().error(text)
+        self.episodes.events.append(PlantEvent(self.k_now * h, "module_refused", name, text))
+        self.episodes.flush()
 
     def on_recorder_matched(self, msg: DiagnosticStatus) -> None:
         """Take the recorder's list of the publishers each of its readers matched."""
@@ -354,9 +371,11 @@ class PlantSimulator(Node):
         names = self.names
         if not self.spin_until(lambda: all(n in self.modules.present() for n in names), deadline):
             missing = [n for n in names if n not in self.modules.present()]
+            refused = self.modules.refused
             raise StartupError(
                 f"modules not announced within {self.p['startup_timeout_s']:g} s: "
-                f"{', '.join(missing)} (is a module_controller running for each?)"
+                + ", ".join(f"{n} ({refused[n]})" if n in refused else n for n in missing)
+                + " (is a module_controller of this version running for each?)"
             )
         check_layout(self.modules.present(), self.layout)
         self.assemble(self.layout)
@@ -636,8 +655,13 @@ class PlantSimulator(Node):
         return DiagnosticStatus.OK, "running", values
 
     def publish_event(self, ev: PlantEvent) -> None:
-        """Publish one event of the run on ``/diagnostics``."""
-        self.outputs.publish_event(ev, self.core.period_ns, self.core.h)
+        """Publish one event of the run on ``/diagnostics`` (before the first plant: too)."""
+        core = getattr(self, "core", None)
+        if core is not None:
+            self.outputs.publish_event(ev, core.period_ns, core.h)
+        else:
+            h = self.layout.simulation.control_period
+            self.outputs.publish_event(ev, int(round(h * 1e9)), h)
 
     # ------------------------------------------------------------------ the run
     def prepare(self) -> None:
@@ -697,6 +721,7 @@ class PlantSimulator(Node):
 
     def progress(self, k: int, steps: int, last: list) -> None:
         """Print a progress line for the runner, at most every 0.1 s."""
+        self.k_now = k
         if self.p["progress"] and time.monotonic() - last[0] > 0.1:
             last[0] = time.monotonic()
             print(f"progress {k * self.core.h:.3f} {steps * self.core.h:.3f}", flush=True)

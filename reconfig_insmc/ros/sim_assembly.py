@@ -98,8 +98,14 @@ class ModuleSet:
     ``lost`` maps a module that stopped answering to the node instance that did.
     """
 
-    def __init__(self, log):
+    def __init__(self, log, refuse=None):
         self.log = log
+        #: ``refuse(name, version, instance)``: called once per node instance whose
+        #: announcement carries another interface version than this simulator's
+        self.refuse = refuse or (lambda name, version, instance: None)
+        #: module -> why its last node was refused (for the start-up error)
+        self.refused: dict[str, str] = {}
+        self._refused_instances: set = set()
         self.announced: dict[str, dict] = {}
         self.serial = 0
         self.last_change = time.monotonic()
@@ -118,6 +124,19 @@ class ModuleSet:
             if not kv.key.startswith(interfaces.PARAM_PREFIX)
         }
         new = {"type": msg.hardware_id, "state": msg.message, **values}
+        version = values.get(interfaces.INTERFACE_VERSION_KEY)
+        if version != str(interfaces.INTERFACE_VERSION):
+            # another version's module: never part of the arm (its announcement is not kept)
+            instance = values.get("instance", "")
+            version = version or "none (versions 1 and 2 announced none)"
+            self.refused[msg.name] = f"refused: interface version {version}, not " + str(
+                interfaces.INTERFACE_VERSION
+            )
+            if (msg.name, instance) not in self._refused_instances:
+                self._refused_instances.add((msg.name, instance))
+                self.refuse(msg.name, version, instance)
+            return
+        self.refused.pop(msg.name, None)
         old = self.announced.get(msg.name)
         self.announced[msg.name] = new
         if (

@@ -26,6 +26,7 @@ from reconfig_insmc.ros import common as rc
 
 ERROR_EVENTS = (
     "module_lost",
+    "module_refused",
     "malformed_command",
     "hd_overload",
     "torque_limit",
