@@ -353,7 +353,9 @@ def test_starting_and_stopping_a_module_node_reconfigures_the_running_arm(tmp_pa
 
 
 # --------------------------------------------------------------------------- a killed module
-def _kill_and_restart_joint2(tmp_path, mode: str, after_loss: bool = False):
+def _kill_and_restart_joint2(
+    tmp_path, mode: str, after_loss: bool = False, step_timeout: float = 0.5
+):
     """
     Run A in ``mode``, SIGKILL joint2's node 1 s into the run, start a new node for it.
 
@@ -377,7 +379,7 @@ def _kill_and_restart_joint2(tmp_path, mode: str, after_loss: bool = False):
             # and be discovered, while the simulator runs on (a 5 s run sometimes ended first)
             "10",
             "--step-timeout",
-            "0.5",
+            str(step_timeout),
             "--domain-id",
             str(did),
         ],
@@ -495,7 +497,12 @@ def test_a_killed_module_is_lost_then_rejoins_and_the_recording_is_complete(tmp_
     bag, events, k_lost, k_back, js = _assert_lost_held_and_rejoined(
         code, err, killed, out, logs, may_abort=False
     )
-    assert ("lockstep_timeout", "joint2") in [(e["kind"], e["module"]) for e in events]
+    # lost by its silence (a lockstep timeout), or at once when its restarted node announced
+    # itself before that (the rejoin race closed: it rejoins through the check either way)
+    lost_by = [e for e in events if e["kind"] in ("lockstep_timeout", "module_lost")]
+    assert ("lockstep_timeout", "joint2") in [(e["kind"], e["module"]) for e in lost_by] or (
+        "replaced by a restarted one" in lost_by[0]["detail"]
+    ), lost_by
     assert (out / "metrics.json").exists(), err[-4000:]  # the run's own analysis
     cmds = {
         interfaces.stamp_to_ns(m.header.stamp) // 1_000_000: m.effort[0]
@@ -554,6 +561,34 @@ def test_a_killed_module_of_a_realtime_run_is_lost_then_rejoins_with_recent_comm
             f"step {k} applied {u} N m, which the new node sent for no step from "
             f"{k_back - 10} to {k}"
         )
+
+
+def test_a_realtime_node_respawned_before_the_old_one_is_found_lost_rejoins_through_the_check(
+    tmp_path,
+):
+    """
+    The rejoin race, forced: the respawn takes less than ``step_timeout_s`` (8 s here).
+
+    The new node announces itself, and sends commands, before the old one could be found lost
+    by its silence. Its announcement loses the old node at once (the torque held), and the new
+    one rejoins through the rejoin check: with commands for one of the last 10 steps, once the
+    recorder has matched its writer, as any restarted node.
+    """
+    code, err, killed, out, logs = _kill_and_restart_joint2(tmp_path, "realtime", step_timeout=8.0)
+    bag, events, k_lost, k_back, js = _assert_lost_held_and_rejoined(
+        code, err, killed, out, logs, may_abort=True
+    )
+    lost = [e for e in events if e["kind"] == "module_lost"]
+    assert len(lost) == 1 and "replaced by a restarted one" in lost[0]["detail"], lost
+    # found lost by the announcement, well before 8 s of silence (the kill was at about 1 s)
+    assert lost[0]["t"] < 7.0, lost
+    stamps_of: dict = {}
+    for _, _, _, m in read_messages(bag, topics=["/joint2/command"]):
+        k = interfaces.stamp_to_ns(m.header.stamp) // 1_000_000
+        if k >= k_back - 10:
+            stamps_of.setdefault(m.effort[0], []).append(k)
+    after = [(k, u) for k, u in js if k >= k_back]
+    assert after and all(any(c <= k for c in stamps_of.get(u, ())) for k, u in after)
 
 
 def _fresh_controller_commands(bag, module: str, killed_pid: int, k0: int, steps: int):

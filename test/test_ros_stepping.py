@@ -240,7 +240,7 @@ class _StepSim:
             h=1e-3, period_ns=10**6, observe=lambda j: (j * 1e-3, [], []), apply=self._apply
         )
         self.names = ["joint1", "joint2"]
-        self.modules = types.SimpleNamespace(lost=set())
+        self.modules = types.SimpleNamespace(lost=set(), activity=0)
         self.cmd_stamp, self.cmd_wall = [-1, -1], [0.0, 0.0]
         self.cmd_u, self.cmd_prev_u, self.held_u = [0.0, 0.0], [0.0, 0.0], {}
         self.shares_executor = True
@@ -1044,3 +1044,73 @@ def test_losses_are_paired_with_their_rejoins_and_a_loss_left_open_degrades_the_
     assert run_exit_code({"status": "degraded", "lost": lost, "aborted": True}) == 1
     assert run_exit_code({"status": "finished", "faults": ["joint2 killed"]}) == 1
     assert run_exit_code({"status": "finished", "lost": lost[:2]}) == 0
+
+
+class _ReplacedSim:
+    """A simulator of A whose joint2 node is running, as the arm took it (instance 'old')."""
+
+    def __init__(self):
+        from reconfig_insmc.ros.sim_assembly import ModuleSet
+
+        self.p = {"timeout_policy": "hold", "expected_recorders": 1}
+        self.log = _Log()
+        self.log.info = self.log.error = lambda text: None
+        self.names = ["joint1", "joint2"]
+        self.modules = ModuleSet(self.log)
+        for nm in self.names:
+            self.modules.on_announce(_announcement(nm, "old"))
+            self.modules.running[nm] = "old"
+        self.cmd_stamp, self.cmd_u = [7 * 10**6, 7 * 10**6], [0.1, 0.25]
+        self.lost_stamp, self.held_u = {}, {}
+        self.episodes = types.SimpleNamespace(events=[])
+
+    def get_logger(self):
+        return self.log
+
+    def command_topic(self, name):
+        return f"/{name}/command"
+
+
+def _announcement(name, instance, state="module announcement"):
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    from reconfig_insmc.core import interfaces
+
+    values = {interfaces.INTERFACE_VERSION_KEY: str(interfaces.INTERFACE_VERSION), "index": "1"}
+    values.update(instance=instance, mount="{}")
+    return DiagnosticStatus(
+        name=name,
+        hardware_id="hd17_elbow",
+        message=state,
+        values=[KeyValue(key=k, value=v) for k, v in values.items()],
+    )
+
+
+@pytest.mark.parametrize("stepper", ["lockstep", "realtime"])
+def test_a_node_restarted_before_the_old_one_is_found_lost_is_lost_at_once(stepper):
+    """
+    The rejoin race: a restarted node announces itself while the old one is not found lost.
+
+    Its commands would be taken as the old node's, with no rejoin check. The stepper's look at
+    the announcements (once a step) loses the module at once, with the old node's last command
+    held, so the new node rejoins only through the check; a look that finds nothing new, or
+    an announcement of the same node, loses nothing.
+    """
+    from reconfig_insmc.ros.sim_stepping import Lockstep
+
+    sim = _ReplacedSim()
+    st = (Lockstep if stepper == "lockstep" else Realtime).__new__(
+        Lockstep if stepper == "lockstep" else Realtime
+    )
+    st.sim, st._activity = sim, sim.modules.activity
+    assert st.replaced(0.007) == []
+    sim.modules.on_announce(_announcement("joint2", "old"))  # the same node, announced again
+    assert st.replaced(0.007) == [] and not sim.modules.lost
+    sim.modules.on_announce(_announcement("joint2", "new"))  # its restarted node
+    assert st.replaced(0.008) == [1]
+    assert sim.modules.lost == {"joint2": "old"} and sim.modules.restarted("joint2")
+    assert sim.lost_stamp == {"joint2": 7 * 10**6} and sim.held_u == {"joint2": 0.25}
+    (ev,) = sim.episodes.events
+    assert (ev.kind, ev.module, ev.t) == ("module_lost", "joint2", 0.008)
+    assert "instance old" in ev.detail and "instance new" in ev.detail
+    assert st.replaced(0.009) == []  # lost once

@@ -107,6 +107,9 @@ class ModuleSet:
         self.refused: dict[str, str] = {}
         self._refused_instances: set = set()
         self.announced: dict[str, dict] = {}
+        #: grows whenever a module's node instance or announced state changes: a stepper
+        #: compares it once a step, and looks for replaced nodes only when it grew
+        self.activity = 0
         self.serial = 0
         self.last_change = time.monotonic()
         self.lost: dict[str, str] = {}
@@ -139,6 +142,10 @@ class ModuleSet:
         self.refused.pop(msg.name, None)
         old = self.announced.get(msg.name)
         self.announced[msg.name] = new
+        if old is not None and (
+            old.get("instance") != new.get("instance") or old["state"] != new["state"]
+        ):
+            self.activity += 1  # the steppers look for replaced nodes (Stepper.replaced)
         if (
             msg.name in self.lost
             and new["state"] != interfaces.LEAVING
@@ -163,6 +170,24 @@ class ModuleSet:
     def answering(self, name: str) -> str:
         """Return the node instance the arm takes module ``name``'s commands from."""
         return self.running.get(name) or self.instance(name)
+
+    def replaced(self, names) -> list[str]:
+        """
+        Return the modules of ``names`` that are not lost and whose node was replaced.
+
+        A node restarted for a module announces itself with another instance; if the arm has
+        not found the old one lost yet (its wait for a command has not timed out), the arm
+        still takes the module's commands as the old node's: they may come from the new one.
+        """
+        return [
+            n
+            for n in names
+            if n not in self.lost
+            and n in self.running
+            and n in self.announced
+            and self.announced[n]["state"] != interfaces.LEAVING
+            and self.instance(n) != self.running[n]
+        ]
 
     def restarted(self, name: str) -> bool:
         """Tell whether the lost module ``name`` is now announced by another node instance."""

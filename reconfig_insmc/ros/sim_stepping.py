@@ -31,6 +31,35 @@ class Stepper:
 
     def __init__(self, sim):
         self.sim = sim
+        self._activity = 0  # ModuleSet.activity when replaced() last looked
+
+    def replaced(self, t: float) -> list[int]:
+        """
+        Lose at once each module whose node was replaced by a restarted one; return their slots.
+
+        A node restarted for a module whose old node has not been found lost yet (its commands
+        stopped less than ``step_timeout_s`` ago) announces itself with a new instance. Its
+        commands, which may arrive before the old one is found lost, would be taken as the old
+        node's, with no rejoin check: so the old one is lost now (the timeout policy holds the
+        module's torque), and the new one rejoins through :meth:`rejoin_check`. Looks only
+        when an announcement changed since the last look (one comparison a step).
+        """
+        sim = self.sim
+        mods = sim.modules
+        if mods.activity == self._activity:
+            return []
+        self._activity = mods.activity
+        out = []
+        for name in mods.replaced(sim.names):
+            i = sim.names.index(name)
+            self.lose(
+                i,
+                t,
+                f"its node (instance {mods.answering(name)}) was replaced by a restarted one "
+                f"(instance {mods.instance(name)})",
+            )
+            out.append(i)
+        return out
 
     def lose(self, i: int, t: float, why: str) -> None:
         """Mark module i lost at t: its motor gets the timeout policy's torque."""
@@ -189,6 +218,41 @@ class Lockstep(Stepper):
                 "(startup_timeout_s): the arm runs on without them"
             )
 
+    def _wait_step(self, awaited: list, k_ns: int, wait_s: float, t: float, slices: bool):
+        """
+        Wait up to ``wait_s`` for the commands stamped ``k_ns`` of the modules ``awaited``.
+
+        A change of the announcements ends the wait early, to lose at once a module whose node
+        was replaced (:meth:`Stepper.replaced`); the others are then waited for until the
+        same deadline. ``slices``: a long wait, in slices (a signal still stops the run).
+        Return the slots of the modules lost as replaced.
+        """
+        sim = self.sim
+        stamps, mods = sim.cmd_stamp, sim.modules
+        end = time.monotonic() + wait_s
+        gone: list = []
+        while True:
+            want = [i for i in awaited if i not in gone]
+            if len(want) == len(stamps):
+
+                def done():
+                    return all(s == k_ns for s in stamps) or mods.activity != self._activity
+
+            else:
+
+                def done():
+                    return (
+                        all(stamps[i] == k_ns for i in want) or mods.activity != self._activity
+                    )
+
+            if slices:
+                self._spin_in_slices(done, end - time.monotonic(), step=True)
+            else:
+                sim.spin_until(done, end, step=True)
+            gone += self.replaced(t)
+            if all(stamps[i] == k_ns for i in want if i not in gone) or time.monotonic() >= end:
+                return gone
+
     def _spin_in_slices(self, done, timeout_s: float, step: bool = False) -> bool:
         """Spin until ``done()`` or ``timeout_s``, in slices so a signal still stops the run."""
         end = time.monotonic() + timeout_s
@@ -227,6 +291,7 @@ class Lockstep(Stepper):
         while k < steps:
             k_ns = k * period_ns
             t = k * core.h
+            self.replaced(t)
             if lost:
                 self.await_restarted(k)
             present = sim.modules.present()
@@ -243,21 +308,11 @@ class Lockstep(Stepper):
                 # reliable reader that matched a long-running writer got its first samples
                 # 1-12 s late here (Fast DDS), so it gets startup_timeout_s
                 wait_s = float(sim.p["startup_timeout_s"])
-                self._spin_in_slices(
-                    lambda: all(stamps[i] == k_ns for i in awaited), wait_s, step=True
-                )
-            elif len(awaited) == n:
-                sim.spin_until(
-                    lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout, step=True
-                )
-            else:
-                sim.spin_until(
-                    lambda: all(stamps[i] == k_ns for i in awaited),
-                    time.monotonic() + timeout,
-                    step=True,
-                )
+            # replaced while this step waited: its command may be the new node's, which is
+            # awaited from the next step on (await_restarted), like any restarted node's
+            gone = self._wait_step(awaited, k_ns, wait_s, t, slices=bool(rejoining))
             got = [s == k_ns for s in stamps]
-            late = [i for i in awaited if not got[i]]
+            late = [i for i in awaited if not got[i] and i not in gone]
             for i in rejoining:
                 del self.rejoin_at[names[i]]
                 if not got[i]:
@@ -284,7 +339,7 @@ class Lockstep(Stepper):
                         # restarted node awaited at a later step rejoins there, not before: its
                         # earlier commands come from a controller that has not started again,
                         # and may have gone out before the recorder matched its writer
-                        ahead = self.rejoin_at.get(names[i], k) > k
+                        ahead = self.rejoin_at.get(names[i], k) > k or i in gone
                         got[i] = i not in late and not ahead and self.rejoin_check(i, k_ns, t)
             u = [sim.cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
             last_u = u
@@ -477,6 +532,7 @@ class Realtime(Stepper):
             sim.taken_directly = 0
             if shared and sim.publish_clock(k_ns):  # after the commands: the modules' clock
                 owed += n  # callbacks, queued after their states, would run before them
+            self.replaced(k * h)  # a restarted node's commands rejoin through the check
             for i in range(n):
                 late = shared and stamps[i] == k_ns and sim.cmd_wall[i] > deadline
                 if stamps[i] != k_ns or late:  # step k integrates with an older command
