@@ -646,8 +646,9 @@ class _RejoinSim:
         self.core = types.SimpleNamespace(period_ns=10**6)
         self.modules = types.SimpleNamespace(
             lost={"joint2": "old"}, restarted=lambda n: True, running={},
-            instance=lambda n: "new",
+            instance=lambda n: "new", same_writer=lambda n: False, inactive=lambda n: False,
         )
+        self.modules.take = lambda n: self.modules.running.update({n: "new"})
         self.p = {"expected_recorders": 1}
         self.recorder_matching = RecorderMatching()
         self.recorder_matching.watch("/joint2/command")

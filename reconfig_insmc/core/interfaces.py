@@ -38,7 +38,10 @@ ROBOT_DESCRIPTION = "/robot_description"  # std_msgs/String (latched): URDF of t
 #: 2: the reference goes ahead in chunks (header.stamp = the episode's start, one point per
 #:    step, sample time = header.stamp + time_from_start); per step only state and command.
 #: 3: a module's announcement on /modules carries ``interface_version`` (the simulator refuses
-#:    a module of another version); the step topics are those of version 2.
+#:    a module of another version) and names its command writer (``writer``); a module node
+#:    deactivated announces itself ``inactive`` (the simulator holds its torque); the state of
+#:    a module whose torque the simulator holds carries that torque in ``effort``; the other
+#:    step topics are those of version 2.
 INTERFACE_VERSION = 3
 INTERFACE_VERSION_KEY = "interface_version"
 REFERENCE_CHUNK_STEPS = 100  #: samples per reference chunk the simulator sends
@@ -60,6 +63,7 @@ COUNT_PREFIX = "count:"  #: /run_status values: count:<topic> = messages publish
 PLANT_EVENT_PREFIX = "plant_simulator/"  #: /diagnostics status names of the plant's events
 PLANT_STATUS = "plant_simulator/plant"  #: the plant's periodic status (not an event)
 LEAVING = "leaving"  #: message of the last /modules announcement of a module that stops
+INACTIVE = "inactive"  #: message of the /modules announcement of a module node deactivated
 #: the final ``/run_status`` messages: every step run (``finished``), every step run but a
 #: module lost and not rejoined (``degraded``), or the run stopped early (``failed``)
 FINAL_RUN_STATES = ("finished", "degraded", "failed")

@@ -115,6 +115,7 @@ def run_host(plan: list[dict], stop: list) -> int:
             elif spec["role"] == "recorder":
                 recorder = node  # in no executor while the simulator runs: sim.idle takes its
             else:  # messages (record_arrived), so that nothing of it waits on the step's thread
+                node.start()  # configure and activate (autostart), as its own process does
                 executor.add_node(node)
         if recorder is not None:
             sim.idle = recorder.record_arrived

@@ -17,8 +17,13 @@ episode. A sample whose ``time_from_start`` is not after the last one starts a n
 (the simulator re-assembled the arm): the controller is rebuilt from its parameters, so its
 integral states start again from the error at the first step of the episode.
 
-Leaving: on SIGINT or SIGTERM the node publishes a last announcement with message ``leaving``
-(the simulator takes the module out of the arm and re-assembles it), then exits 0.
+Managed node: a ``rclpy.lifecycle.LifecycleNode`` (configure, activate, deactivate, cleanup,
+shutdown through ``~/change_state``; docs/interfaces.md, "Managed module nodes"). With the
+``autostart`` parameter (default true) the process configures and activates it at start.
+
+Leaving: on SIGINT or SIGTERM the node shuts down: it publishes a last announcement with
+message ``leaving`` (the simulator takes the module out of the arm and re-assembles it), then
+exits 0.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -50,6 +55,7 @@ from reconfig_insmc.core.module_params import (
 
 NODE_NAME = "module_controller"
 ANNOUNCED = "module announcement"  #: message of an announcement of a module that is running
+INACTIVE = interfaces.INACTIVE  #: message of an announcement of a module deactivated
 VERSION_KEY = interfaces.INTERFACE_VERSION_KEY  #: the announcement's interface version
 
 
@@ -75,6 +81,7 @@ _DESCRIPTIONS = {
     "mount.rpy_rad": "mounting in the previous flange frame: roll, pitch, yaw (rad)",
     "announce": "announce the module on the latched /modules topic",
     "heartbeat_rate_hz": "status on /diagnostics per second of wall time (0: none)",
+    "autostart": "configure and activate the node at start (false: wait for ~/change_state)",
 }
 
 
@@ -99,6 +106,7 @@ PARAMETERS = {
     )
     for name, default in parameter_defaults().items()
 }
+PARAMETERS["autostart"] = rc.Param(True, _DESCRIPTIONS["autostart"])
 PARAMETERS["heartbeat_rate_hz"] = rc.Param(
     1.0, _DESCRIPTIONS["heartbeat_rate_hz"], range=(0.0, 100.0)
 )
@@ -110,31 +118,79 @@ PARAMETERS["realtime_priority"] = rc.Param(
 )
 
 
-class ModuleController(Node):
-    """The module node: a thin shell around the core's controller (INSMC or SMC)."""
+class ModuleController(LifecycleNode):
+    """
+    The module node: a thin shell around the core's controller (INSMC or SMC).
+
+    A managed (lifecycle) node (docs/interfaces.md, "Managed module nodes"): ``configure``
+    validates the parameters and builds the law and the node's topics, ``activate`` announces
+    the module and joins the arm (a new ``instance``: the simulator takes it through its rejoin
+    check), ``deactivate`` announces it ``inactive`` and stops answering (the simulator holds
+    its torque), ``cleanup`` and ``shutdown`` announce ``leaving`` and release the topics.
+    With ``autostart`` (the default) the process configures and activates it at start.
+    """
 
     def __init__(self, **node_kwargs):
         """
-        Make the node; ``node_kwargs`` go to ``rclpy.node.Node``.
+        Make the node and declare its parameters; ``node_kwargs`` go to ``rclpy.node.Node``.
 
         ``cli_args`` and ``use_global_arguments=False`` give each node of a shared process
-        (``arm_host``) its own ``--ros-args``.
+        (``arm_host``) its own ``--ros-args``. The node is unconfigured: :meth:`start` (or
+        ``~/change_state``) configures and activates it.
         """
         super().__init__(
             "controller",
             parameter_overrides=[Parameter("use_sim_time", value=True)],
             **node_kwargs,
         )
-        params = rc.declare_parameters(self, PARAMETERS, ParameterError)
-        self.module = params["module"] or self.get_namespace().strip("/").split("/")[-1]
+        self._declared = rc.declare_parameters(self, PARAMETERS, ParameterError)
+        self.module = self._declared["module"] or self.get_namespace().strip("/").split("/")[-1]
+        self.configure_error: ParameterError | None = None  # why the last configure failed
+        self.active = False  # answering states (the lifecycle state ``active``)
+        self.instance = ""  # one per activation: the simulator tells a rejoin by it
+        self.held_torque: float | None = None  # see on_state
+        self._held_ns = -1
+        self._timers: list = []
+        self._starting = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Configure and activate the node (``autostart``); raise the configure's error."""
+        if not self._declared["autostart"]:
+            return
+        self._starting = True  # its error is the process's one line, not a log line too
+        try:
+            ok = self.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        finally:
+            self._starting = False
+        if not ok:
+            raise self.configure_error or ParameterError("configure failed")
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            raise ParameterError(f"module {self.module}: activate failed")
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        """Validate the parameters, build the law, and make the topics and the timers."""
+        try:
+            self._configure()
+        except ParameterError as exc:
+            self.configure_error = exc
+            if not self._starting:  # asked through ~/change_state: the operator's log line
+                self.get_logger().error(f"configure: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.configure_error = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
+        params = dict(self._declared)
         if not self.module:
             raise ParameterError("parameter 'module' is empty and the node has no namespace")
         params["module"] = self.module
         self.params = params
         self.controller = controller_from_parameters(params)
+        self._reset_takes_held = _takes_held_torque(self.controller)
         self.mount = mounting(params)
-        self.instance = f"{os.getpid()}-{time.time_ns()}"
         self._last_tau_ns = -1
+        self._fresh = False  # the law starts afresh at the next step (activated again)
         self.episodes = 0
         self.torque_limit = float(params["nominal.torque_limit_nm"])
         self.kind = params["controller"]
@@ -154,6 +210,9 @@ class ModuleController(Node):
         self._last_text = ""
         self._command = cdr.joint_state_layout([self.module + "_motor"], 0, 0, 1)
         self.pub_command = self.create_publisher(JointState, interfaces.COMMAND, rc.STEP_QOS)
+        #: this command writer, named in the announcement: a node activated again keeps it,
+        #: so the simulator knows the recorder's reader still has it
+        self.writer = f"{os.getpid()}-{time.time_ns()}"
         self.pub_diag = self.create_publisher(DiagnosticArray, interfaces.DIAGNOSTICS, rc.STEP_QOS)
         self.sub_state = self.create_subscription(
             JointState, interfaces.STATE, self.on_state, rc.STEP_QOS, raw=True
@@ -168,18 +227,73 @@ class ModuleController(Node):
         self._matched = (0, 0, 0)  # command readers, state writers, reference writers matched
         rc.realtime_scheduling(self, params["realtime_priority"])
         self._announce_on = bool(params["announce"])
-        if self._announce_on:
-            self.announce()
+        self._state_text = INACTIVE
         # the periodic work, on the steady clock: it goes on while the sim clock is paused
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.1, self.check_matched, clock=steady)
+        self._timers = [self.create_timer(0.1, self.check_matched, clock=steady)]
         if params["heartbeat_rate_hz"]:
+            self._timers.append(
+                self.create_timer(1.0 / params["heartbeat_rate_hz"], self.heartbeat, clock=steady)
+            )
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        """
+        Join the arm: announce the module as a new instance, and answer states from now on.
+
+        The simulator takes a node activated again (or restarted) through its rejoin check:
+        its reference starts again at the step it rejoins at (or the next), where the law
+        starts afresh (:meth:`new_episode`), from the measured state and the torque the
+        simulator held for the module (:attr:`held_torque`).
+        """
+        self.instance = f"{os.getpid()}-{time.time_ns()}"
+        self._states = {}
+        self._fresh = self.episodes > 0 or self._last_k_ns >= 0  # activated again: start afresh
+        self.active = True
+        self._state_text = ANNOUNCED
+        if self._announce_on:
+            self.announce()
+        if self._declared["heartbeat_rate_hz"]:
             self.heartbeat()
-            self.create_timer(1.0 / params["heartbeat_rate_hz"], self.heartbeat, clock=steady)
         self.get_logger().info(
-            f"module {self.module} (type {self.type_name}, index {self.index}) running "
+            f"module {self.module} (type {self.type_name}, index {self.index}) active: "
             f"{self.kind.upper()} at {1.0 / self.controller.h:g} Hz"
         )
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        """Leave the arm's loop: announce ``inactive`` and answer no more states."""
+        self.active = False
+        self._state_text = INACTIVE
+        if self._announce_on:
+            self.announce(INACTIVE)
+        self.get_logger().info(
+            f"module {self.module} inactive: the simulator holds its torque"
+        )
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        """Take the module off the arm (``leaving``) and release its topics and timers."""
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        """As cleanup, from any state: the module leaves the arm."""
+        self.active = False
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        if getattr(self, "pub_announce", None) is None:
+            return  # never configured
+        self.leave()
+        for t in self._timers:
+            self.destroy_timer(t)
+        self._timers = []
+        for sub in (self.sub_state, self.sub_reference):
+            self.destroy_subscription(sub)
+        for pub in (self.pub_command, self.pub_diag, self.pub_announce):
+            self.destroy_publisher(pub)
+        self.pub_announce = None
 
     def announce(self, message: str = ANNOUNCED) -> None:
         """
@@ -205,6 +319,7 @@ class ModuleController(Node):
                 value=json.dumps({"xyz_m": list(self.mount[0]), "rpy_rad": list(self.mount[1])}),
             ),
             KeyValue(key="instance", value=self.instance),
+            KeyValue(key="writer", value=self.writer),
             KeyValue(key="command_subscribers", value=str(self._matched[0])),
             KeyValue(key="state_publishers", value=str(self._matched[1])),
             KeyValue(key="reference_publishers", value=str(self._matched[2])),
@@ -230,8 +345,8 @@ class ModuleController(Node):
         )
         if n != self._matched:
             self._matched = n
-            if self._announce_on:
-                self.announce()
+            if self._announce_on and self.instance:  # announced since its first activation
+                self.announce(self._state_text)
 
     def leave(self, timeout_s: float = 1.0) -> None:
         """Tell the simulator this module is being taken off the arm, and wait until it heard."""
@@ -244,11 +359,15 @@ class ModuleController(Node):
     # ------------------------------------------------------------------ callbacks
     def on_state(self, data: bytes) -> None:
         """Take step k's state (serialized); compute once step k's reference sample is here."""
+        if not self.active:
+            return  # inactive: the simulator holds the module's torque
         try:
-            k, pos, vel, _ = cdr.decode_joint_state(data)
+            k, pos, vel, held = cdr.decode_joint_state(data)
         except cdr.CdrError as exc:
             self.warn(f"refused a state: {exc}", level=DiagnosticStatus.ERROR)
             return
+        if held:  # the torque the simulator holds in the module's place (N m, motor side)
+            self.held_torque, self._held_ns = held[0], k
         if len(pos) != 2 or len(vel) != 2:
             self.warn(
                 f"refused step at {k * 1e-9:.4f} s: state must carry 2 positions and 2 "
@@ -302,10 +421,12 @@ class ModuleController(Node):
                 f"({self._last_k_ns} ns)"
             )
             return
-        if tau_ns <= self._last_tau_ns:
-            self.new_episode(k_ns)
+        ref = JointReference(y, dy, d2y)
+        if tau_ns <= self._last_tau_ns or self._fresh:
+            self._fresh = False
+            self.new_episode(k_ns, meas, ref)
         try:
-            u = self.controller.step(meas, JointReference(y, dy, d2y), k_ns * 1e-9)
+            u = self.controller.step(meas, ref, k_ns * 1e-9)
         except MeasurementError as exc:
             self.warn(f"refused step at {k_ns * 1e-9:.4f} s: {exc}", level=DiagnosticStatus.ERROR)
             return
@@ -331,12 +452,32 @@ class ModuleController(Node):
             self._states = {t: m for t, m in self._states.items() if t > k_ns}
             self._refs = {t: v for t, v in self._refs.items() if t > k_ns}
 
-    def new_episode(self, k_ns: int) -> None:
-        """Start a new episode (arm re-assembled): a fresh controller, z1(0) = -e1(0) (eq. 8)."""
+    def new_episode(self, k_ns: int, meas=None, ref=None) -> None:
+        """
+        Start a new episode (arm re-assembled, or the module rejoined): a fresh controller.
+
+        Its integral states start from the error it finds, z1(0) = -e1(0) (eq. 8). After a
+        hold (a rejoin), :attr:`held_torque` is the torque the simulator held for the module
+        (the ``effort`` of its last state that carried one, within the last
+        ``HELD_FOR_STEPS`` steps; else None): a law whose ``reset`` takes it,
+        ``reset(meas, ref, t, held_torque=...)``, starts from the measured state ``meas``,
+        the reference sample ``ref`` and that torque (a bumpless start).
+        """
         self.controller = controller_from_parameters(self.params)
+        held = self.held_torque
+        if held is not None and k_ns - self._held_ns > HELD_FOR_STEPS * self._period_ns():
+            held = None  # from a hold long past
+        if self._reset_takes_held and meas is not None:
+            self.controller.reset(meas, ref, k_ns * 1e-9, held_torque=held)
         self._events_sent = 0
         self.episodes += 1
-        self.get_logger().info(f"new episode at {k_ns * 1e-9:.4f} s: controller reset")
+        self.get_logger().info(
+            f"new episode at {k_ns * 1e-9:.4f} s: controller reset"
+            + (f" (held torque {held:.6g} N m)" if held is not None else "")
+        )
+
+    def _period_ns(self) -> int:
+        return int(round(self.controller.h * 1e9))
 
     def warn(self, text: str, level=DiagnosticStatus.WARN) -> None:
         """Log ``text`` and publish it as an event on ``/diagnostics`` at once."""
@@ -379,7 +520,12 @@ class ModuleController(Node):
         self.pub_diag.publish(arr)
 
     def run_process(self, stop: list) -> int:
-        """Take states and references until a signal, then leave the arm; return exit code 0."""
+        """
+        Start (``autostart``), take states and references until a signal; return exit code 0.
+
+        At a signal the node shuts down: it leaves the arm (:meth:`on_shutdown`).
+        """
+        self.start()
         executor = rc.events_executor()
         executor.add_node(self)
         # spin_once in a loop, not spin(): rclpy 7.1.6's EventsExecutor.spin() delivers no
@@ -390,8 +536,22 @@ class ModuleController(Node):
         executor.shutdown(timeout_sec=1.0)
         if stop:
             self.get_logger().info(f"{stop[0]}: module {self.module} leaves the arm")
-            self.leave()
+            self.trigger_shutdown()
         return rc.EXIT_OK
+
+
+#: a held torque counts for a new episode this many steps after the state that carried it
+HELD_FOR_STEPS = 1000
+
+
+def _takes_held_torque(controller) -> bool:
+    """Tell whether the law's ``reset`` takes the measured state and the held torque."""
+    import inspect
+
+    try:
+        return "held_torque" in inspect.signature(controller.reset).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def main(args=None) -> int:

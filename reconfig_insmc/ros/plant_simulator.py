@@ -499,8 +499,22 @@ class PlantSimulator(Node):
         Its instance is the one running, and the recorder's match of its command topic is
         watched anew, for the writer of a node restarted later.
         """
-        self.modules.running[name] = self.modules.instance(name)
+        self.modules.take(name)
         self.recorder_matching.watch(self.command_topic(name))
+
+    def hold_state(self, i: int, u: float) -> None:
+        """
+        Send module i's states with the torque held in its place, ``effort = [u]`` (N m).
+
+        From the next step until it rejoins (:meth:`release_state`) or the episode ends: a
+        node that starts or is activated again can start its law from that torque (a bumpless
+        start).
+        """
+        self._state_layouts[i] = HeldState(self.names[i], u)
+
+    def release_state(self, i: int) -> None:
+        """Send module i's states without a held torque again (it rejoined)."""
+        self._state_layouts[i] = self._plain_layouts[i]
 
     def begin_episode(self, k: int, why: str) -> None:
         """Start an episode at step k with the arm just assembled and prepared."""
@@ -671,9 +685,10 @@ class PlantSimulator(Node):
         self.ahead = ReferenceAhead(self.core)
         self.episodes.add_plant(self.core.plant.events)
         self._clock = cdr.clock_layout()
-        self._state_layouts = [
+        self._plain_layouts = [
             cdr.joint_state_layout([n, n + "_motor"], 2, 2, 0) for n in self.names
         ]
+        self._state_layouts = list(self._plain_layouts)
         self._state_topics = [interfaces.module_topics(n)["state"] for n in self.names]
         self._ref_topics = [interfaces.module_topics(n)["reference"] for n in self.names]
         h = self.cfg.simulation.control_period
@@ -863,6 +878,18 @@ class PlantSimulator(Node):
         if self.ex is not None and not self.shares_executor:
             self.ex.shutdown(timeout_sec=1.0)
         return code
+
+
+class HeldState:
+    """The layout of a module's state while the simulator holds its torque: effort = [u]."""
+
+    def __init__(self, name: str, u: float):
+        self.layout = cdr.joint_state_layout([name, name + "_motor"], 2, 2, 1)
+        self.u = float(u)
+
+    def pack(self, k_ns: int, q: float, theta_m: float, dq: float, dtheta_m: float) -> bytes:
+        """Return the state's bytes, its effort the held torque (N m, motor side)."""
+        return self.layout.pack(k_ns, q, theta_m, dq, dtheta_m, self.u)
 
 
 def final_state(result: dict, lost: list[dict]) -> str:

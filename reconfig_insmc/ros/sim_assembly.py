@@ -118,6 +118,7 @@ class ModuleSet:
         #: and at a rejoin): a node restarted before its old one was found lost announces
         #: itself first, and the lost instance is still the old one
         self.running: dict[str, str] = {}
+        self.running_writer: dict[str, str] = {}  # module -> the command writer it announced
 
     def on_announce(self, msg) -> None:
         """Take one ``diagnostic_msgs/DiagnosticStatus`` announcement."""
@@ -186,8 +187,26 @@ class ModuleSet:
             and n in self.running
             and n in self.announced
             and self.announced[n]["state"] != interfaces.LEAVING
-            and self.instance(n) != self.running[n]
+            and (self.instance(n) != self.running[n] or self.inactive(n))
         ]
+
+    def inactive(self, name: str) -> bool:
+        """Tell whether module ``name``'s node announced itself deactivated (``inactive``)."""
+        return self.announced.get(name, {}).get("state") == interfaces.INACTIVE
+
+    def take(self, name: str) -> None:
+        """Note that the arm takes module ``name``'s commands from its node as announced now."""
+        self.running[name] = self.instance(name)
+        self.running_writer[name] = self.announced.get(name, {}).get("writer", "")
+
+    def same_writer(self, name: str) -> bool:
+        """
+        Tell whether module ``name``'s node announces the command writer the arm took.
+
+        A node activated again keeps its writer: a reader that had matched it still has it.
+        """
+        w = self.announced.get(name, {}).get("writer", "")
+        return bool(w) and w == self.running_writer.get(name)
 
     def restarted(self, name: str) -> bool:
         """Tell whether the lost module ``name`` is now announced by another node instance."""

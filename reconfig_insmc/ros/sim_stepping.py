@@ -52,23 +52,36 @@ class Stepper:
         out = []
         for name in mods.replaced(sim.names):
             i = sim.names.index(name)
-            self.lose(
-                i,
-                t,
-                f"its node (instance {mods.answering(name)}) was replaced by a restarted one "
-                f"(instance {mods.instance(name)})",
-            )
+            if mods.inactive(name) and mods.instance(name) == mods.answering(name):
+                why = f"its node (instance {mods.instance(name)}) was deactivated"
+            else:
+                why = (
+                    f"its node (instance {mods.answering(name)}) was replaced by a restarted "
+                    f"one (instance {mods.instance(name)})"
+                )
+            self.lose(i, t, why)
             out.append(i)
         return out
 
+    #: the torques the plant applied at the last step, per slot (each mode keeps it)
+    applied: list | None = None
+
     def lose(self, i: int, t: float, why: str) -> None:
-        """Mark module i lost at t: its motor gets the timeout policy's torque."""
+        """
+        Mark module i lost at t: its motor gets the timeout policy's torque.
+
+        ``hold``: the torque the plant applied at the last step (:attr:`applied`; before the
+        first step, the last command); its states carry it (:meth:`PlantSimulator.hold_state`).
+        """
         sim = self.sim
         name = sim.names[i]
         policy = sim.p["timeout_policy"]
         sim.modules.lost[name] = sim.modules.answering(name)
         sim.lost_stamp[name] = sim.cmd_stamp[i]
-        sim.held_u[name] = 0.0 if policy == "brake" else sim.cmd_u[i]
+        last = self.applied[i] if self.applied is not None else sim.cmd_u[i]
+        sim.held_u[name] = 0.0 if policy == "brake" else last
+        if hasattr(sim, "hold_state"):
+            sim.hold_state(i, sim.held_u[name])
         sim.modules.uncounted.add(sim.command_topic(name))
         sim.episodes.events.append(
             PlantEvent(t, "module_lost", name, f"{why}; policy {policy} until it answers again")
@@ -91,6 +104,8 @@ class Stepper:
         A restarted node rejoins only once its command writer has matched us and the
         recorders and the recorder says its reader matched that writer
         (:meth:`recorder_matched`): else its first commands would be applied, not recorded.
+        A node deactivated rejoins only once it has announced itself active again (as a new
+        instance): its first commands after that can arrive before its announcement.
 
         Unless its reference started again at this step or starts at the next (a restarted
         node awaited in lockstep, :meth:`Lockstep.await_restarted`), its reference starts
@@ -100,6 +115,8 @@ class Stepper:
         sim = self.sim
         name = sim.names[i]
         s = sim.cmd_stamp[i]
+        if sim.modules.inactive(name):
+            return False  # deactivated: it rejoins once it announces itself active again
         restarted = sim.modules.restarted(name)
         if restarted and not (self.command_matched(name) and self.recorder_matched(name)):
             return False  # its command writer and the recorder's reader have not matched yet
@@ -107,6 +124,8 @@ class Stepper:
         if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
             del sim.modules.lost[name]
             sim.take_module(name)
+            if hasattr(sim, "release_state"):
+                sim.release_state(i)
             j = k_ns // sim.core.period_ns - sim.episodes.k0
             if sim.chunks.first.get(i, -1) < j:
                 sim.restart_reference(i, j + 1)
@@ -135,11 +154,14 @@ class Stepper:
 
         Its count rose above its lowest since the arm began to take the module's commands from
         the node now lost (or no recorder is expected): a reader gets nothing published before
-        it matched the writer, so a restarted node's commands count from then on.
+        it matched the writer, so a restarted node's commands count from then on. A node
+        activated again that announces the writer the arm took has it matched already.
         """
         sim = self.sim
-        return int(sim.p["expected_recorders"]) == 0 or sim.recorder_matching.matched_anew(
-            sim.command_topic(name)
+        return (
+            int(sim.p["expected_recorders"]) == 0
+            or sim.recorder_matching.matched_anew(sim.command_topic(name))
+            or sim.modules.same_writer(name)
         )
 
     def restart_matched(self, name: str) -> bool:
@@ -275,7 +297,7 @@ class Lockstep(Stepper):
         policy = sim.p["timeout_policy"]
         brake = policy == "brake"
         names = sim.names
-        last_u = [self.last_u.get(nm, 0.0) for nm in names]
+        last_u = self.applied = [self.last_u.get(nm, 0.0) for nm in names]
         last = [0.0]
         stamps = sim.cmd_stamp
         lost = sim.modules.lost
@@ -342,7 +364,7 @@ class Lockstep(Stepper):
                         ahead = self.rejoin_at.get(names[i], k) > k or i in gone
                         got[i] = i not in late and not ahead and self.rejoin_check(i, k_ns, t)
             u = [sim.cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
-            last_u = u
+            last_u = self.applied = u
             try:
                 row = core.apply(k - k0, u, meas)
             except SimulationAborted as exc:
@@ -449,6 +471,7 @@ class Realtime(Stepper):
         lost = sim.modules.lost
         last = [0.0]
         u = [0.0] * n
+        self.applied = None  # until this episode's first step: the last command
         names = sim.names
         last_cmd_wall = [time.perf_counter()] * n
         seen = list(sim.cmd_stamp)
@@ -550,6 +573,7 @@ class Realtime(Stepper):
                     u[i] = sim.cmd_prev_u[i] if late else sim.cmd_u[i]
             try:
                 row = core.apply(k - k0, list(u), meas)
+                self.applied = u
             except SimulationAborted as exc:
                 while later:
                     later.popleft()()

@@ -1,0 +1,162 @@
+"""
+Module nodes as managed (lifecycle) nodes: an operator deactivates and activates one.
+
+Through ``lifecycle_msgs`` services from rclpy (what ``ros2 lifecycle set /joint2/controller
+deactivate`` calls): ``deactivate`` takes joint2 out of the running arm at once (the
+simulator holds its torque, and its states carry that torque), ``activate`` brings it back
+through the rejoin check, its law started afresh where its commands are applied again. In
+lockstep and in realtime, one process per node.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from _ros_procs import SESSION_VAR, TEST_DIR  # noqa: E402
+from test_reconfiguration import _Cli, _node_env  # noqa: E402
+from test_ros_system import SESSION, free_domain, leftovers_killed, wait_until  # noqa: E402
+from reconfig_insmc.bag.mcap_io import read_messages  # noqa: E402
+from reconfig_insmc.core import interfaces  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module", autouse=True)
+def session_mark():
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(SESSION_VAR, SESSION)
+        yield
+
+
+def _operate(tmp_path, mode: str):
+    """Run A in ``mode``; 1 s into it deactivate joint2, 0.3 s later activate it again."""
+    did = free_domain()
+    cli = _Cli(
+        tmp_path,
+        ["--config", "a", "--controller", "insmc", "--mode", mode, "--duration", "10",
+         "--domain-id", str(did)],
+    )
+    try:
+        wait_until(
+            lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs
+        )
+        time.sleep(1.0)
+        actions = ["get", "deactivate", "get", "sleep:0.3", "activate", "get"]
+        client = subprocess.run(
+            [sys.executable, str(TEST_DIR / "_lifecycle_client.py"), "/joint2/controller",
+             *actions],
+            env=_node_env(did), capture_output=True, text=True, timeout=120,
+        )
+        code = cli.p.wait(timeout=300)
+    finally:
+        cli.stop()
+        left = leftovers_killed(did)
+    assert left == []
+    assert client.returncode == 0, client.stderr + cli.logs()
+    replies = [json.loads(line) for line in client.stdout.splitlines() if line.startswith("{")]
+    return code, replies, cli
+
+
+def _effort_of_states(bag, module: str) -> dict:
+    return {
+        interfaces.stamp_to_ns(m.header.stamp) // 1_000_000: list(m.effort)
+        for _, _, _, m in read_messages(bag, topics=[f"/{module}/state"])
+    }
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_deactivate_takes_a_module_out_of_the_running_arm_and_activate_brings_it_back(
+    tmp_path, mode
+):
+    code, replies, cli = _operate(tmp_path, mode)
+    logs = cli.logs()
+    assert [(r["action"], r.get("state", r.get("success"))) for r in replies] == [
+        ("get", "active"), ("deactivate", True), ("get", "inactive"), ("activate", True),
+        ("get", "active"),
+    ], replies
+    metrics = json.loads((cli.out / "metrics.json").read_text())
+    events = metrics["events"]
+    lost = [e for e in events if e["kind"] == "module_lost"]
+    back = [e for e in events if e["kind"] == "module_rejoined"]
+    assert len(lost) == 1 and lost[0]["module"] == "joint2", events
+    assert "deactivated" in lost[0]["detail"], lost
+    assert len(back) == 1 and back[0]["module"] == "joint2" and back[0]["t"] > lost[0]["t"]
+    assert metrics["lost"] == [
+        {"module": "joint2", "t_lost": lost[0]["t"], "t_rejoined": back[0]["t"]}
+    ]
+    plant = [e for e in events if e["kind"] in ("hd_overload", "torque_limit")]
+    if mode == "lockstep" or not plant:
+        assert code == 0 and metrics["status"] == "finished", logs  # no process died
+    else:  # realtime per node: a plant abort after the hold is the controller's affair
+        assert code == 1 and all(e["t"] > back[0]["t"] for e in plant), (plant, logs)
+    bag = cli.out / "run.mcap"
+    js = {
+        interfaces.stamp_to_ns(m.header.stamp) // 1_000_000: m.effort[3]
+        for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])
+    }
+    k_lost, k_back = round(lost[0]["t"] * 1000), round(back[0]["t"] * 1000)
+    held = js[k_lost - 1]
+    # the hold policy: the torque of the last step before, until joint2 rejoins
+    assert [js[k] for k in range(k_lost, k_back)] == [held] * (k_back - k_lost)
+    # joint2's states carry the held torque while it is held, and only then
+    efforts = _effort_of_states(bag, "joint2")
+    with_held = sorted(k for k, e in efforts.items() if e)
+    assert with_held == list(range(k_lost + 1, k_back + 1)), (k_lost, k_back, with_held[:3])
+    assert all(efforts[k] == [held] for k in with_held)
+    cmds = {
+        interfaces.stamp_to_ns(m.header.stamp) // 1_000_000: m.effort[0]
+        for _, _, _, m in read_messages(bag, topics=["/joint2/command"])
+    }
+    assert not [k for k in cmds if k_lost < k < k_back - 10], "inactive: no command"
+    after = [k for k in js if k >= k_back]
+    if mode == "lockstep":
+        # back at the step it rejoins at, with its law started afresh there, from the
+        # recorded states and reference, and the held torque: its commands are applied
+        assert all(js[k] == cmds[k] for k in after)
+        assert _fresh_law_commands(bag, "joint2", k_back, held, 300) == [
+            cmds[k] for k in range(k_back, k_back + 300)
+        ]
+    else:
+        assert after and all(not math.isnan(js[k]) for k in after)
+
+
+def _fresh_law_commands(bag, module: str, k0: int, held: float, steps: int) -> list:
+    """Return the commands of the module's law started afresh at step k0 on the recorded data."""
+    from reconfig_insmc.core.controllers import JointReference, ModuleMeasurement
+    from reconfig_insmc.core.module_params import controller_from_parameters
+    from reconfig_insmc.ros.module_controller import _takes_held_torque
+
+    params, states, refs = None, {}, {}
+    topics = [interfaces.MODULES, f"/{module}/state", f"/{module}/reference"]
+    for topic, _, _, m in read_messages(bag, topics=topics):
+        if topic == interfaces.MODULES and m.name == module and params is None:
+            params = {
+                kv.key[len(interfaces.PARAM_PREFIX):]: json.loads(kv.value)
+                for kv in m.values
+                if kv.key.startswith(interfaces.PARAM_PREFIX)
+            }
+        elif topic.endswith("/state"):
+            states[interfaces.stamp_to_ns(m.header.stamp)] = m
+        elif topic.endswith("/reference"):
+            start = interfaces.stamp_to_ns(m.header.stamp)
+            for p in m.points:
+                t = start + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec
+                refs[t] = (p.positions[0], p.velocities[0], p.accelerations[0])
+    ctl = controller_from_parameters(params)
+    out = []
+    for k in range(k0, k0 + steps):
+        m = states[k * 1_000_000]
+        meas = ModuleMeasurement(m.position[0], m.velocity[0], m.position[1], m.velocity[1])
+        ref = JointReference(*refs[k * 1_000_000])
+        if k == k0 and _takes_held_torque(ctl):
+            ctl.reset(meas, ref, k * 1e-3, held_torque=held)
+        out.append(ctl.step(meas, ref, k * 1e-3))
+    return out
