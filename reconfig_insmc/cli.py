@@ -241,7 +241,7 @@ def run_exit_code(m: dict) -> int:
         return 1
     if m.get("status") == "degraded":
         for g in m.get("lost", []):
-            if g.get("t_rejoined") is None:
+            if g.get("t_rejoined") is None and g.get("t_left") is None:
                 print(
                     f"warning: degraded run: module {g['module']} lost at t = "
                     f"{g['t_lost']:g} s and never rejoined",

@@ -90,7 +90,7 @@ def test_deactivate_takes_a_module_out_of_the_running_arm_and_activate_brings_it
     assert "deactivated" in lost[0]["detail"], lost
     assert len(back) == 1 and back[0]["module"] == "joint2" and back[0]["t"] > lost[0]["t"]
     assert metrics["lost"] == [
-        {"module": "joint2", "t_lost": lost[0]["t"], "t_rejoined": back[0]["t"]}
+        {"module": "joint2", "t_lost": lost[0]["t"], "t_rejoined": back[0]["t"], "t_left": None}
     ]
     plant = [e for e in events if e["kind"] in ("hd_overload", "torque_limit")]
     if mode == "lockstep" or not plant:

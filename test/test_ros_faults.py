@@ -173,7 +173,10 @@ def test_a_non_finite_command_is_refused_by_the_simulator(tmp_path):
     # every step ran, without joint2 from its first refused command on: degraded, not finished
     assert values["state"] == "degraded"
     assert json.loads(values["lost"]) == [
-        {"module": "joint2", "t_lost": pytest.approx(0.0, abs=2e-3), "t_rejoined": None}
+        {
+            "module": "joint2", "t_lost": pytest.approx(0.0, abs=2e-3), "t_rejoined": None,
+            "t_left": None,
+        }
     ]
 
 
@@ -245,7 +248,7 @@ def test_a_silent_module_fires_the_timeout_policy_as_an_event(tmp_path, policy, 
     # with the module and the time of its loss, and no rejoin
     assert values["state"] == "degraded" and int(values["steps"]) == STEPS
     assert json.loads(values["lost"]) == [
-        {"module": "joint2", "t_lost": lost[0]["t"], "t_rejoined": None}
+        {"module": "joint2", "t_lost": lost[0]["t"], "t_rejoined": None, "t_left": None}
     ]
 
 

@@ -1031,14 +1031,18 @@ def test_losses_are_paired_with_their_rejoins_and_a_loss_left_open_degrades_the_
         PlantEvent(3.0, "module_lost", "joint2", "no command"),
         PlantEvent(3.5, "module_rejoined", "joint1", "answers again"),
         PlantEvent(4.0, "module_rejoined", "joint3", "never lost: no pair"),
+        PlantEvent(4.5, "module_lost", "joint3", "no command"),
+        PlantEvent(5.0, "reconfigured", "joint1,joint2", "episode 1: re-assembled as A"),
     ]
     lost = ep.lost_intervals()
     assert lost == [
-        {"module": "joint2", "t_lost": 1.0, "t_rejoined": 2.0},
-        {"module": "joint1", "t_lost": 1.5, "t_rejoined": 3.5},
-        {"module": "joint2", "t_lost": 3.0, "t_rejoined": None},
+        {"module": "joint2", "t_lost": 1.0, "t_rejoined": 2.0, "t_left": None},
+        {"module": "joint1", "t_lost": 1.5, "t_rejoined": 3.5, "t_left": None},
+        {"module": "joint2", "t_lost": 3.0, "t_rejoined": None, "t_left": None},
+        {"module": "joint3", "t_lost": 4.5, "t_rejoined": None, "t_left": 5.0},
     ]
     assert final_state({}, lost) == "degraded"
+    assert final_state({}, lost[:2] + lost[3:]) == "finished"  # joint3 left the arm lost
     assert final_state({}, lost[:2]) == "finished"
     assert final_state({"aborted": {"kind": "hd_overload"}}, lost) == "failed"
     assert run_exit_code({"status": "degraded", "lost": lost}) == 3

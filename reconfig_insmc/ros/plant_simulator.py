@@ -857,7 +857,7 @@ class PlantSimulator(Node):
             code = rc.EXIT_FAILED
         elif final_state(result, self.episodes.lost_intervals()) == "degraded":
             for g in self.episodes.lost_intervals():
-                if g["t_rejoined"] is None:
+                if _open(g):
                     print(
                         f"{NODE_NAME}: warning: degraded: module {g['module']} lost at "
                         f"t = {g['t_lost']:.4f} s and not rejoined",
@@ -897,11 +897,17 @@ def final_state(result: dict, lost: list[dict]) -> str:
     Return the run's last ``/run_status``: ``failed``, ``degraded`` or ``finished``.
 
     ``failed``: the run stopped early (``result["aborted"]``); ``degraded``: it ran every step,
-    but a module lost on the way never rejoined (``lost``: :meth:`Episodes.lost_intervals`).
+    but a module lost on the way never rejoined, and no re-assembly took it off the arm
+    (``lost``: :meth:`Episodes.lost_intervals`).
     """
     if result.get("aborted"):
         return "failed"
-    return "degraded" if any(g["t_rejoined"] is None for g in lost) else "finished"
+    return "degraded" if any(_open(g) for g in lost) else "finished"
+
+
+def _open(loss: dict) -> bool:
+    """Tell whether a loss of :meth:`Episodes.lost_intervals` lasted to the end of the run."""
+    return loss["t_rejoined"] is None and loss.get("t_left") is None
 
 
 def main(args=None) -> int:

@@ -107,15 +107,23 @@ class Episodes:
         """
         Return each time a module was out of the arm's loop: lost, and rejoined or not.
 
-        One dict per ``module_lost`` event, in order: ``module``, ``t_lost`` (s, run time) and
-        ``t_rejoined`` (s, the module's next ``module_rejoined``; None if it never rejoined).
+        One dict per ``module_lost`` event, in order: ``module``, ``t_lost`` (s, run time),
+        ``t_rejoined`` (s, the module's next ``module_rejoined``; None if it never rejoined)
+        and ``t_left`` (s, the re-assembly that took it off the arm before it rejoined, the
+        ``reconfigured`` event of an arm without it; None if none did).
         """
         out: list[dict] = []
         open_: dict[str, dict] = {}
         for e in self.events:
             if e.kind == "module_lost":
-                open_[e.module] = {"module": e.module, "t_lost": e.t, "t_rejoined": None}
+                open_[e.module] = {
+                    "module": e.module, "t_lost": e.t, "t_rejoined": None, "t_left": None
+                }
                 out.append(open_[e.module])
             elif e.kind == "module_rejoined" and e.module in open_:
                 open_.pop(e.module)["t_rejoined"] = e.t
+            elif e.kind == "reconfigured":
+                on_arm = set(e.module.split(","))
+                for name in [n for n in open_ if n not in on_arm]:
+                    open_.pop(name)["t_left"] = e.t
         return out

@@ -254,7 +254,10 @@ class Lockstep(Stepper):
         end = time.monotonic() + wait_s
         gone: list = []
         while True:
-            want = [i for i in awaited if i not in gone]
+            # a module whose node announced it is leaving is not waited for (nor lost): the
+            # arm pauses after this step to be re-assembled without it (pause_due)
+            present = mods.present()
+            want = [i for i in awaited if i not in gone and sim.names[i] in present]
             if len(want) == len(stamps):
 
                 def done():
@@ -272,7 +275,11 @@ class Lockstep(Stepper):
             else:
                 sim.spin_until(done, end, step=True)
             gone += self.replaced(t)
-            if all(stamps[i] == k_ns for i in want if i not in gone) or time.monotonic() >= end:
+            present = mods.present()
+            if (
+                all(stamps[i] == k_ns for i in want if i not in gone and sim.names[i] in present)
+                or time.monotonic() >= end
+            ):
                 return gone
 
     def _spin_in_slices(self, done, timeout_s: float, step: bool = False) -> bool:
@@ -334,7 +341,10 @@ class Lockstep(Stepper):
             # awaited from the next step on (await_restarted), like any restarted node's
             gone = self._wait_step(awaited, k_ns, wait_s, t, slices=bool(rejoining))
             got = [s == k_ns for s in stamps]
-            late = [i for i in awaited if not got[i] and i not in gone]
+            present = sim.modules.present()
+            late = [
+                i for i in awaited if not got[i] and i not in gone and names[i] in present
+            ]
             for i in rejoining:
                 del self.rejoin_at[names[i]]
                 if not got[i]:
