@@ -184,10 +184,6 @@ def cmd_run(args) -> int:
     from reconfig_insmc.runner import RunError, ScheduleError, run
 
     _check_node_environment()
-    if args.processes == "one" and args.schedule:
-        raise UserError(
-            "--schedule starts and stops module processes: it needs --processes per-node"
-        )
     out = _writable_dir(args.out)
     try:
         m = run(
@@ -545,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("per-node", "one"),
         default="per-node",
         help="per-node: one process per node (the decentralized run); one: every node in one "
-        "arm_host process with one executor (the fast run; no --schedule)",
+        "arm_host process with one executor (the fast run)",
     )
     u.add_argument(
         "--realtime-priority",

@@ -121,16 +121,63 @@ def write_params_file(spec: NodeSpec) -> None:
     )
 
 
-def host_plan(specs: Sequence[NodeSpec]) -> dict:
+def host_plan(specs: Sequence[NodeSpec], schedule: Sequence[dict] = ()) -> dict:
     """
     Return the ``arm_host`` plan of ``specs``: each node's role, label and ``--ros-args``.
 
     ``arm_host`` runs these nodes in one process (:mod:`reconfig_insmc.ros.arm_host`); their
-    parameter files must have been written (:func:`write_params_file`).
+    parameter files must have been written (:func:`write_params_file`). ``schedule``: the
+    planned re-assemblies, ``{"t": s, "stop": [labels], "start": [labels]}`` each: at the
+    simulator's pause at t, the module nodes ``stop`` shut down and the nodes ``start``
+    (planned with ``autostart: false``) are configured and activated (:func:`host_schedule`).
     """
-    return {
+    plan: dict = {
         "nodes": [{"role": s.role, "label": s.label, "ros_args": s.ros_args()} for s in specs]
     }
+    if schedule:
+        plan["schedule"] = [dict(e) for e in schedule]
+    return plan
+
+
+def host_schedule(
+    first: ArmConfig,
+    changes: Sequence[tuple[float, ArmConfig]],
+    controller: str,
+    params_file,
+) -> tuple[list[NodeSpec], list[dict]]:
+    """
+    Return the module nodes a one-process run adds for ``changes``, and its schedule.
+
+    The nodes of :func:`arm_plan` run the first arm; each change stops the nodes of the
+    modules that leave or are re-mounted and starts a node, planned unconfigured
+    (``autostart: false``), for each module that comes or is re-mounted
+    (``runner.module_changes``). ``params_file(module, cfg)``: the parameter file of a module
+    node of the arm ``cfg``. Returns (the added nodes, :func:`host_plan`'s ``schedule``).
+    """
+    from reconfig_insmc.runner import module_changes
+
+    running = {m.name: f"module_{m.name}" for m in first.modules}  # arm_plan's labels
+    used = set(running.values())
+    added: list[NodeSpec] = []
+    schedule: list[dict] = []
+    current = first
+    for t, cfg in changes:
+        stop, begin = module_changes(current, cfg, controller)
+        entry = {"t": float(t), "stop": [running.pop(n) for n in stop], "start": []}
+        for name in begin:
+            tag, j = f"@{cfg.name}", 1
+            while f"module_{name}{tag}" in used:  # the same arm again: a node of its own
+                j += 1
+                tag = f"@{cfg.name}.{j}"
+            spec = module_node(cfg, name, controller, params_file(name, cfg), tag)
+            spec.parameters["autostart"] = False
+            used.add(spec.label)
+            running[name] = spec.label
+            entry["start"].append(spec.label)
+            added.append(spec)
+        schedule.append(entry)
+        current = cfg
+    return added, schedule
 
 
 def module_node(

@@ -423,15 +423,12 @@ def run(
     starts module nodes so that the arm becomes that configuration. An existing recording in
     ``out`` is kept unless ``overwrite`` (then it is replaced). ``processes``: ``per-node``
     (one process per node, the decentralized run) or ``one`` (every node in one ``arm_host``
-    process, the fast run; no ``schedule``). ``realtime_priority``: the nodes' SCHED_FIFO
+    process, the fast run; a ``schedule`` moves its module nodes through their lifecycle
+    transitions there). ``realtime_priority``: the nodes' SCHED_FIFO
     priority (0: normal scheduling).
     """
     if processes not in PROCESSES:
         raise RunError(f"processes must be {' or '.join(PROCESSES)}, got {processes!r}")
-    if processes == "one" and schedule:
-        raise RunError(
-            "--schedule starts and stops module processes: it needs --processes per-node"
-        )
     cfg = load_arm_config(config)
     duration = cfg.simulation.duration if duration is None else float(duration)
     cfg = cfg.with_duration(duration)
@@ -552,10 +549,16 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
                 else:
                     sim = proc
             if specs:  # --processes one: every node in one arm_host process
-                from reconfig_insmc.launch_plan import host_plan
+                from reconfig_insmc.launch_plan import host_plan, host_schedule
 
+                # the nodes of later arms too: arm_host moves them through their transitions
+                # at the scheduled pauses (the runner starts and stops no process then)
+                added, sched = host_schedule(
+                    cfg, [(c.t, c.cfg) for c in changes], controller,
+                    lambda name, c: params_file(out, name, c),
+                )
                 plan_path = out / "host_plan.json"
-                plan_path.write_text(json.dumps(host_plan(specs), indent=1) + "\n")
+                plan_path.write_text(json.dumps(host_plan(specs + added, sched), indent=1) + "\n")
                 sim = recorder = sup.start(
                     "arm_host",
                     "simulator",
@@ -565,7 +568,7 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
                     target=["-m", "reconfig_insmc.ros.arm_host", str(plan_path)],
                 )
                 sim.expected_exit = True
-            plan = list(changes)
+            plan = list(changes) if opts.processes != "one" else []  # arm_host's own
             current = [cfg]
 
             def on_pause() -> None:

@@ -270,15 +270,54 @@ def test_bad_node_parameter_names_the_node(tmp_path):
     assert "Traceback" not in p.stderr
 
 
-def test_cli_refuses_a_schedule_in_one_process(tmp_path):
-    p = subprocess.run(
-        [sys.executable, "-m", "reconfig_insmc.cli", "run", "--config", "a", "--controller",
-         "insmc", "--processes", "one", "--schedule", "0.5:c3", "--out", str(tmp_path / "r")],
-        env=system.cli_env(), capture_output=True, text=True, timeout=60,
+EPISODE = 0.3  # s of sim time per episode of the re-assembly A -> C3 -> A
+
+
+@pytest.mark.parametrize("i,config", [(0, "a"), (1, "c3"), (2, "a")])
+def test_one_process_re_assembly_equals_fresh_runs_episode_by_episode(one_process_aca, i, config):
+    """
+    ``run --processes one --schedule``: A -> C3 -> A in one arm_host process.
+
+    At each planned pause arm_host moves its module nodes through their lifecycle transitions
+    (joint3's node, planned unconfigured, is configured and activated, later shut down); each
+    episode equals a fresh in-process run of its configuration, bit for bit, as in the
+    per-node layout (test_reconfiguration).
+    """
+    from reconfig_insmc.analysis.recordings import episodes
+    from reconfig_insmc.core.simulation import simulate
+
+    out, m = one_process_aca
+    bag = out / "run.mcap"
+    eps = episodes(bag)
+    assert [(e["config"], e["start_step"], e["steps"]) for e in eps] == [
+        ("A", 0, 300), ("C3", 300, 300), ("A", 600, 300),
+    ]
+    got, meta, _ = arrays_from_mcap(bag, episode=i)
+    ref, _, counters = simulate(load_arm_config(config), "insmc", EPISODE)
+    assert meta["config"] == load_arm_config(config).name
+    assert_arrays_equal(
+        got, ref, f"episode {i} ({config})", counters["control_steps"], t_offset=i * EPISODE
     )
-    assert p.returncode == 2, p.stderr
-    assert "--schedule" in p.stderr and "--processes per-node" in p.stderr
-    assert "Traceback" not in p.stderr
+    assert m["status"] == "finished" and m["lost"] == []
+
+
+@pytest.fixture(scope="module")
+def one_process_aca(tmp_path_factory):
+    out = tmp_path_factory.mktemp("one_a_c3_a")
+    did = system.free_domain()
+    try:
+        m = run(
+            "a", "insmc", 3 * EPISODE, "lockstep", out, domain_id=did, quiet=True,
+            schedule=f"{EPISODE}:c3,{2 * EPISODE}:a", processes="one", step_timeout=10.0,
+        )
+    finally:
+        assert system.leftovers_killed(did) == []
+    plan = json.loads((out / "host_plan.json").read_text())
+    assert plan["schedule"] == [
+        {"t": EPISODE, "stop": [], "start": ["module_joint3@C3"]},
+        {"t": 2 * EPISODE, "stop": ["module_joint3@C3"], "start": []},
+    ]
+    return out, m
 
 
 def test_interrupted_host_keeps_a_readable_recording(tmp_path):
@@ -382,6 +421,9 @@ def test_the_host_hands_the_simulator_its_modules_state_subscriptions(monkeypatc
         def __init__(self, *a, **kw):
             super().__init__(*a, **kw)
             self.sub_state = _Sub(self.label, 2)
+
+        def start(self, force=False):  # configured and active (autostart)
+            self.pub_announce = object()
 
     class _Recorder(_Node):
         def record_arrived(self, deadline):

@@ -27,8 +27,10 @@ node are its own (after ``--ros-args``); the process's own ``--ros-args`` apply 
 them. Exit code: the simulator's; else the recorder's if it could not complete the recording;
 2 for a bad plan or a node's bad parameter (one line ``arm_host: error: ...``).
 
-Re-assembly while running (adding or removing module processes) needs one process per module:
-the runner's ``--schedule`` is refused with ``--processes one``.
+Re-assembly while running: the plan's ``schedule`` (``run --schedule``) lists, per planned
+pause, the module nodes that shut down and those, planned unconfigured (``autostart: false``),
+that are configured and activated then (:class:`HostSchedule`); module processes started by
+hand can join an ``arm_host`` arm as they join any other.
 """
 
 from __future__ import annotations
@@ -47,6 +49,15 @@ class PlanError(ValueError):
 
 def read_plan(path: str | Path) -> list[dict]:
     """Return the nodes of a host plan file, recorder first, simulator last; raise PlanError."""
+    return _read(path)[0]
+
+
+def read_schedule(path: str | Path) -> list[dict]:
+    """Return the schedule of a host plan file (``launch_plan.host_plan``); raise PlanError."""
+    return _read(path)[1]
+
+
+def _read(path: str | Path) -> tuple[list[dict], list[dict]]:
     try:
         doc = json.loads(Path(path).read_text())
     except OSError as exc:
@@ -62,13 +73,28 @@ def read_plan(path: str | Path) -> list[dict]:
         args = n.get("ros_args")
         if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
             raise PlanError(f"plan {path}: node {i}: 'ros_args' must be a list of strings")
+    labels = {n.get("label") for n in nodes}
+    schedule = doc.get("schedule", [])
+    if not isinstance(schedule, list) or not all(
+        isinstance(e, dict)
+        and isinstance(e.get("t"), (int, float))
+        and all(
+            isinstance(e.get(k), list) and all(x in labels for x in e[k])
+            for k in ("stop", "start")
+        )
+        for e in schedule
+    ):
+        raise PlanError(
+            f"plan {path}: 'schedule' must be a list of {{'t': s, 'stop': [labels], "
+            "'start': [labels]}} naming nodes of the plan"
+        )
     roles = [n["role"] for n in nodes]
     if roles.count("simulator") != 1 or roles.count("recorder") > 1:
         raise PlanError(
             f"plan {path}: needs exactly one simulator and at most one recorder, got "
             f"{roles.count('simulator')} and {roles.count('recorder')}"
         )
-    return sorted(nodes, key=lambda n: ROLES.index(n["role"]))
+    return sorted(nodes, key=lambda n: ROLES.index(n["role"])), schedule
 
 
 def _node_classes() -> dict:
@@ -88,7 +114,45 @@ def _usage_errors() -> tuple:
     return (ConfigError, ModuleParameterError, RecorderParameterError, StartupError)
 
 
-def run_host(plan: list[dict], stop: list) -> int:
+class HostSchedule:
+    """
+    The planned re-assemblies of a one-process run: the module nodes' transitions at a pause.
+
+    At the simulator's scheduled pause at t (:attr:`PlantSimulator.on_pause`) the nodes of the
+    entry for t shut down (they announce ``leaving``) and the nodes planned unconfigured are
+    configured and activated (they announce themselves); the simulator then re-assembles the
+    arm from the announcements, as when processes come and go. The simulator's direct takes
+    (``local_state_subs``) follow the module nodes that are active.
+    """
+
+    def __init__(self, schedule: list[dict], nodes: dict, sim, executor):
+        self.pending = sorted(schedule, key=lambda e: e["t"])
+        self.nodes, self.sim, self.executor = nodes, sim, executor
+        self.stopped: set = set()
+
+    def active_state_subs(self) -> list:
+        """Return the ``state`` subscriptions of the module nodes configured and not stopped."""
+        return [
+            n.sub_state
+            for label, n in self.nodes.items()
+            if label not in self.stopped and getattr(n, "pub_announce", None) is not None
+        ]
+
+    def __call__(self, t: float) -> None:
+        """Apply the entry of the pause at t (s); an unplanned pause changes nothing."""
+        if not self.pending or t < self.pending[0]["t"] - 1e-9:
+            return
+        entry = self.pending.pop(0)
+        for label in entry["stop"]:
+            node = self.nodes[label]
+            node.trigger_shutdown()  # leaving: the simulator takes the module off the arm
+            self.stopped.add(label)
+        for label in entry["start"]:
+            self.nodes[label].start(force=True)
+        self.sim.local_state_subs = self.active_state_subs()
+
+
+def run_host(plan: list[dict], stop: list, schedule: list[dict] = ()) -> int:
     """Make the plan's nodes, run the simulator with all of them, close; return the exit code."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -119,9 +183,14 @@ def run_host(plan: list[dict], stop: list) -> int:
                 executor.add_node(node)
         if recorder is not None:
             sim.idle = recorder.record_arrived
-        sim.local_state_subs = [
-            node.sub_state for node in made if node is not sim and node is not recorder
-        ]
+        modules = {
+            spec.get("label") or f"module{i}": node
+            for i, (spec, node) in enumerate(zip(plan, made))
+            if spec["role"] == "module"
+        }
+        host_schedule = HostSchedule(list(schedule), modules, sim, executor)
+        sim.on_pause = host_schedule
+        sim.local_state_subs = host_schedule.active_state_subs()
         label = "simulator"
         code = sim.run_process(stop, executor) or rc.EXIT_OK
         if recorder is not None:
@@ -169,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"usage: {NODE_NAME} PLAN.json [--ros-args ...]", file=sys.stderr)
         return rc.EXIT_USAGE
     try:
-        plan = read_plan(rest[0])
+        plan, schedule = _read(rest[0])
     except PlanError as exc:
         print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
         return rc.EXIT_USAGE
@@ -179,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         return rc.EXIT_USAGE
     with rc.stop_signals() as stop:
         try:
-            return run_host(plan, stop)
+            return run_host(plan, stop, schedule)
         finally:
             rclpy.try_shutdown()
 

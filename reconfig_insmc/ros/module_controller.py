@@ -154,9 +154,9 @@ class ModuleController(LifecycleNode):
         self._starting = False
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> None:
-        """Configure and activate the node (``autostart``); raise the configure's error."""
-        if not self._declared["autostart"]:
+    def start(self, force: bool = False) -> None:
+        """Configure and activate the node (``autostart``, or ``force``); raise its error."""
+        if not (force or self._declared["autostart"]):
             return
         self._starting = True  # its error is the process's one line, not a log line too
         try:

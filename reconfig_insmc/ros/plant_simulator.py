@@ -158,6 +158,9 @@ class PlantSimulator(Node):
         #: callback on each state
         self.local_state_subs: list = []
         self.stop: list = []  # a signal's name once SIGINT or SIGTERM arrived
+        #: ``on_pause(t)`` at a scheduled pause, after the runner's cue: where the module
+        #: nodes share this process (arm_host), it moves them through their transitions
+        self.on_pause: Callable[[float], None] = lambda t: None
         self.k_now = 0  # the step the run is at (for the time of events between steps)
         self.modules = ModuleSet(self.get_logger(), self.refuse_module)
         self.create_subscription(
@@ -453,6 +456,8 @@ class PlantSimulator(Node):
             f"paused at t = {t:.4f} s ({reason}): waiting for the modules to form an arm"
         )
         print(f"paused {t:.6f}", flush=True)  # the runner's cue for a scheduled change
+        if scheduled:
+            self.on_pause(t)  # arm_host: its module nodes' transitions for the change
         timeout = float(self.p["reconfigure_timeout_s"])
         settle = float(self.p["settle_s"])
         deadline = time.monotonic() + timeout
