@@ -17,6 +17,8 @@ One after the other (never concurrently, so they do not disturb each other):
   the column the targets are judged on) and with one process per node (``--processes
   per-node``, the decentralized run);
 * the in-process and Monte-Carlo rows from ``benchmarks/bench_inprocess.py``;
+* realtime A -> C3 -> A at 1 kHz in one process (``run --processes one --schedule``): the
+  longer re-assembly pause and the missed deadlines outside the pauses;
 * the recorder: the messages each ROS run's ``/run_status`` announces against those in its
   recording (0 lost in every row);
 * for each ROS row that misses its target, in either column, its floor: the same run with the
@@ -56,6 +58,12 @@ TARGETS = {
     "inprocess_c6_x": ("in-process C6 (bench_inprocess.py)", ">=", 5.0, "x RT"),
     "montecarlo_s": ("Monte-Carlo 100 x 2 x 10 s of A, 2 jobs", "<=", 120.0, "s"),
     "recorder_lost": ("recorder: messages lost, every ROS row", "<=", 0, "msgs"),
+    "reassembly_pause_ms": (
+        "realtime A -> C3 -> A: re-assembly pause (the longer)", "<=", 200.0, "ms"
+    ),
+    "reassembly_missed_pct": (
+        "realtime A -> C3 -> A: missed deadlines (outside the pauses)", "<", 1.0, "%"
+    ),
 }
 
 
@@ -80,6 +88,7 @@ def ros_run(
     startup_timeout: float = 30.0,
     attempts: int = 2,
     processes: str = "one",
+    schedule: str = "",
 ) -> dict:
     """
     One ``runner.run``; numbers from its metrics.json.
@@ -115,6 +124,7 @@ def ros_run(
                     quiet=True,
                     overwrite=True,
                     processes=processes,
+                    schedule=schedule,
                 )
             res["run_steal_pct"] = steal.pct
             res["wall_outer_s"] = time.monotonic() - t0
@@ -170,6 +180,16 @@ def ros_run(
     ):
         if k in ros:
             res[k] = ros[k]
+    if schedule:  # the re-assemblies: each pause (wall s, in parts), the commands stepped
+        from reconfig_insmc.analysis.recordings import episodes
+
+        res["pauses"] = ros.get("pauses") or []
+        try:
+            res["commands"] = sum(
+                e["steps"] * len(e["modules"]) for e in episodes(out / "run.mcap")
+            )
+        except Exception as exc:  # noqa: BLE001
+            res["episodes_error"] = f"{exc.__class__.__name__}: {exc}"
     try:
         counts = message_counts(out / "run.mcap")
         total = sum(counts.values())
@@ -214,7 +234,9 @@ def measured(res: dict, suffix: str = "") -> dict:
         return None if n is None or not of else 100.0 * n / of
 
     steps = rt.get("steps")
-    runs = [r for r in (rt, l2, l6) if r]
+    ra = res.get("reassembly" + suffix, {})
+    pauses = [p["wall_s"] for p in ra.get("pauses") or []]
+    runs = [r for r in (rt, l2, l6, ra) if r]
     lost = [r.get("recorder_lost") for r in runs]
     mc = ip.get("montecarlo") or {}
     return {
@@ -230,13 +252,18 @@ def measured(res: dict, suffix: str = "") -> dict:
         "inprocess_c6_x": (ip.get("c6") or {}).get("realtime_factor_median"),
         "montecarlo_s": mc.get("projected_wall_s"),
         "recorder_lost": None if not runs or None in lost else sum(lost),
+        "reassembly_pause_ms": 1e3 * max(pauses) if pauses else None,
+        # a step is never in a pause: every missed deadline is outside them
+        "reassembly_missed_pct": pct(ra.get("missed_deadlines"), ra.get("commands")),
     }
 
 
 def table(res: dict) -> str:
     """Return the one table of the targets, with PASS/MISS, then the floors and notes."""
     values, per_node = measured(res), measured(res, "_per_node")
-    fmt_unit = {"kHz": ".3f", "us": ".0f", "%": ".2f", "x RT": ".2f", "s": ".0f", "msgs": "d"}
+    fmt_unit = {
+        "kHz": ".3f", "us": ".0f", "%": ".2f", "x RT": ".2f", "s": ".0f", "msgs": "d", "ms": ".0f"
+    }
     rows = []
     for key, (label, op, target, unit) in TARGETS.items():
         v, w = values[key], per_node[key]
@@ -253,6 +280,14 @@ def table(res: dict) -> str:
         "measured, result: every node in one arm_host process (run --processes one); "
         "last column: one process per node (--processes per-node)"
     )
+    ra = res.get("reassembly", {})
+    for p in ra.get("pauses") or []:
+        out.append(
+            f"realtime A -> C3 -> A, one process: the pause at {p['t']:g} s took "
+            f"{p['wall_s'] * 1e3:.0f} ms (arm formed {p['arm_formed_s'] * 1e3:.0f}, plant "
+            f"{p['plant_s'] * 1e3:.0f}, matched {p['matched_s'] * 1e3:.0f}, chunks "
+            f"acknowledged {p['episode_s'] * 1e3:.0f} ms)"
+        )
     for key, label in (("realtime_a", "one process"), ("realtime_a_per_node", "per node")):
         rt = res.get(key, {})
         if rt.get("steps"):
@@ -288,7 +323,7 @@ def table(res: dict) -> str:
             if f:
                 out.append(f"floor, {label}, {layout}, {what}: {f['text']}")
     for key in ("lockstep_a", "lockstep_c6", "realtime_a", "lockstep_a_per_node",
-                "lockstep_c6_per_node", "realtime_a_per_node"):
+                "lockstep_c6_per_node", "realtime_a_per_node", "reassembly"):
         r = res.get(key, {})
         if r.get("error"):
             out.append(f"ERROR in {key}: {r['error']}")
@@ -361,6 +396,21 @@ def _finished(log_path: str | None, failed: str) -> dict:
     return {"steps_per_s": sps, "text": f"{sps:.0f} steps/s" + (f" {rest}" if rest else "")}
 
 
+def reassembly_row(controller: str, duration: float, out: Path) -> dict:
+    """
+    Run realtime A -> C3 -> A at 1 kHz in one process: three episodes of a third each.
+
+    The row's numbers: the longer re-assembly pause (wall time from the pause to the next
+    episode's start, in parts: ``pauses``) and the missed deadlines of the steps, all of which
+    are outside the pauses, as a share of the commands stepped.
+    """
+    t1 = round(duration / 3, 3)
+    return ros_run(
+        "a", controller, duration, "realtime", out, processes="one",
+        schedule=f"{t1:g}:c3,{2 * t1:g}:a",
+    )
+
+
 def inprocess_rows(duration: float, mc_samples: int) -> dict:
     """Run benchmarks/bench_inprocess.py (the in-process and Monte-Carlo rows); its numbers."""
     with tempfile.TemporaryDirectory() as d:
@@ -431,6 +481,8 @@ def main(argv=None) -> int:
                 "c6", args.controller, d, "lockstep", out / f"lockstep_c6{suffix}",
                 processes=processes,
             )
+        step(f"realtime 1 kHz, A -> C3 -> A, {rd:g} s, one process")
+        res["reassembly"] = reassembly_row(args.controller, rd, out / "reassembly")
         if not args.no_inprocess:
             step("in-process and Monte-Carlo rows: benchmarks/bench_inprocess.py")
             res["inprocess"] = inprocess_rows(10.0, args.mc_samples)

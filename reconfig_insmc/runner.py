@@ -721,8 +721,10 @@ def _metrics_from_recording(
         k: _num(v)
         for k, v in status.items()
         if not k.startswith(interfaces.COUNT_PREFIX)
-        and k not in ("events", "controllers", "aborted", "episodes", "lost")
+        and k not in ("events", "controllers", "aborted", "episodes", "lost", "pauses")
     }
+    if status.get("pauses"):  # each re-assembly's pause and its parts (wall s)
+        ros["pauses"] = json.loads(status["pauses"])
     extra = {
         "backend": "ros",
         "status": status.get("state"),  # finished, degraded or failed

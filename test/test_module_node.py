@@ -43,6 +43,7 @@ def _node():
         _last_u=float("nan"), _events_sent=0, episodes=0, sent=[], warnings=[],
         _command=cdr.joint_state_layout(["joint1_motor"], 0, 0, 1),
         active=True, held_torque=None, _held_ns=-1, _reset_takes_held=False, _fresh=False,
+        pub_announce=object(),
     )
     node.pub_command = types.SimpleNamespace(publish=node.sent.append)
     node.warn = lambda text, level=None: node.warnings.append(text)

@@ -138,10 +138,10 @@ class HostSchedule:
             if label not in self.stopped and getattr(n, "pub_announce", None) is not None
         ]
 
-    def __call__(self, t: float) -> None:
-        """Apply the entry of the pause at t (s); an unplanned pause changes nothing."""
+    def __call__(self, t: float) -> bool:
+        """Apply the entry of the pause at t (s); return whether there was one."""
         if not self.pending or t < self.pending[0]["t"] - 1e-9:
-            return
+            return False
         entry = self.pending.pop(0)
         for label in entry["stop"]:
             node = self.nodes[label]
@@ -150,6 +150,7 @@ class HostSchedule:
         for label in entry["start"]:
             self.nodes[label].start(force=True)
         self.sim.local_state_subs = self.active_state_subs()
+        return True
 
 
 def run_host(plan: list[dict], stop: list, schedule: list[dict] = ()) -> int:

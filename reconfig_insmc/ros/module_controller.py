@@ -338,6 +338,8 @@ class ModuleController(LifecycleNode):
         in between is lost to that reader (or comes only with the writer's next heartbeat), so
         the simulator waits until every module reports its own side of the matching.
         """
+        if self.pub_announce is None:
+            return  # released (cleanup, shutdown): a timer event still queued
         n = (
             self.pub_command.get_subscription_count(),
             self.sub_state.get_publisher_count(),
@@ -390,6 +392,8 @@ class ModuleController(LifecycleNode):
         step at ``header.stamp + points[j].time_from_start``. A chunk of a later episode drops
         the samples of the earlier one from its start on; a chunk of an earlier one is stale.
         """
+        if self.pub_announce is None:
+            return  # released (cleanup, shutdown): an event still queued
         try:
             start, _, points = cdr.decode_joint_trajectory(data)
         except cdr.CdrError as exc:
@@ -493,6 +497,8 @@ class ModuleController(LifecycleNode):
         Level: the worst of the events since the last heartbeat (OK if none), with the last of
         them as message; values: the last command, its step, the episode, the controller.
         """
+        if self.pub_announce is None:
+            return  # released (cleanup, shutdown): a timer event still queued
         level, text = self._last_level, self._last_text or "running"
         self._last_level, self._last_text = DiagnosticStatus.OK, ""
         k = self._last_k_ns

@@ -160,7 +160,8 @@ class PlantSimulator(Node):
         self.stop: list = []  # a signal's name once SIGINT or SIGTERM arrived
         #: ``on_pause(t)`` at a scheduled pause, after the runner's cue: where the module
         #: nodes share this process (arm_host), it moves them through their transitions
-        self.on_pause: Callable[[float], None] = lambda t: None
+        self.on_pause: Callable[[float], bool] = lambda t: False
+        self.pauses_done: list[dict] = []  # per re-assembly: its wall time, and in parts
         self.k_now = 0  # the step the run is at (for the time of events between steps)
         self.modules = ModuleSet(self.get_logger(), self.refuse_module)
         self.create_subscription(
@@ -456,10 +457,13 @@ class PlantSimulator(Node):
             f"paused at t = {t:.4f} s ({reason}): waiting for the modules to form an arm"
         )
         print(f"paused {t:.6f}", flush=True)  # the runner's cue for a scheduled change
-        if scheduled:
-            self.on_pause(t)  # arm_host: its module nodes' transitions for the change
+        t0 = time.perf_counter()
         timeout = float(self.p["reconfigure_timeout_s"])
         settle = float(self.p["settle_s"])
+        # arm_host: its module nodes' transitions for the change, done when it returns, so
+        # the set of modules is final once their announcements are in: nothing to settle
+        if scheduled and self.on_pause(t):
+            settle = 0.0
         deadline = time.monotonic() + timeout
 
         def ready():
@@ -480,13 +484,16 @@ class PlantSimulator(Node):
                 f"({have or 'none'}) formed none of the known arms "
                 f"({', '.join(c.name for c in self.catalogue)})"
             )
+        t_formed = time.perf_counter()
         layout = match_arrangement(modules.present(), self.catalogue)
         old = list(self.names)
         modules.forget_absent_lost()
         try:
             self.assemble(layout)
             self.prepare()
+            t_plant = time.perf_counter()
             self.wait_for_matching(time.monotonic() + timeout, "reconfigure_timeout_s")
+            t_matched = time.perf_counter()
         except ReconfigurationError:
             raise
         except StartupError as exc:  # mid-run: end the run as a failed re-assembly, recorded whole
@@ -495,6 +502,21 @@ class PlantSimulator(Node):
             k,
             f"re-assembled as {self.cfg.name} ({', '.join(self.names)}; was {', '.join(old)}): "
             f"{reason}",
+        )
+        t_end = time.perf_counter()
+        part = {
+            "t": t,
+            "wall_s": t_end - t0,
+            "arm_formed_s": t_formed - t0,  # the modules' announcements (and settle_s)
+            "plant_s": t_plant - t_formed,  # the new plant and its message layouts
+            "matched_s": t_matched - t_plant,  # every writer and reader matched
+            "episode_s": t_end - t_matched,  # the first chunks out and acknowledged
+        }
+        self.pauses_done.append(part)
+        self.get_logger().info(
+            f"re-assembled in {part['wall_s'] * 1e3:.0f} ms (arm formed "
+            f"{part['arm_formed_s'] * 1e3:.0f}, plant {part['plant_s'] * 1e3:.0f}, matched "
+            f"{part['matched_s'] * 1e3:.0f}, chunks acknowledged {part['episode_s'] * 1e3:.0f} ms)"
         )
 
     def take_module(self, name: str) -> None:
@@ -733,6 +755,8 @@ class PlantSimulator(Node):
         result["steps_done"] = k
         result["wall_time_s"] = time.perf_counter() - t0
         result["pause_wall_time_s"] = paused
+        if self.pauses_done:  # JSON in /run_status: each re-assembly's pause and its parts (s)
+            result["pauses"] = json.dumps(self.pauses_done)
         # realtime: neither the lead-in before an episode's first tick nor the wait for the
         # last commands after its last step is stepping
         stepping = result["wall_time_s"] - paused - result.get("off_schedule_wall_time_s", 0.0)
