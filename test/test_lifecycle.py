@@ -110,7 +110,9 @@ def test_deactivate_takes_a_module_out_of_the_running_arm_and_activate_brings_it
     efforts = _effort_of_states(bag, "joint2")
     with_held = sorted(k for k, e in efforts.items() if e)
     assert with_held == list(range(k_lost + 1, k_back + 1)), (k_lost, k_back, with_held[:3])
-    assert all(efforts[k] == [held] for k in with_held)
+    assert all(efforts[k] == [held] for k in with_held), [
+        (k, efforts[k]) for k in with_held if efforts[k] != [held]
+    ][:5] + [("held", held)]
     cmds = {
         interfaces.stamp_to_ns(m.header.stamp) // 1_000_000: m.effort[0]
         for _, _, _, m in read_messages(bag, topics=["/joint2/command"])
@@ -120,7 +122,13 @@ def test_deactivate_takes_a_module_out_of_the_running_arm_and_activate_brings_it
     if mode == "lockstep":
         # back at the step it rejoins at, with its law started afresh there, from the
         # recorded states and reference, and the held torque: its commands are applied
-        assert all(js[k] == cmds[k] for k in after)
+        from reconfig_insmc.core.config import load_arm_config
+
+        lim = load_arm_config("a").modules[1].torque_limit  # the plant's own motor limit
+        applied = {k: min(max(cmds[k], -lim), lim) for k in after if k in cmds}
+        assert all(js[k] == applied.get(k) for k in after), [
+            (k, js[k], cmds.get(k)) for k in after if js[k] != applied.get(k)
+        ][:5] + [("k_back", k_back)]
         assert _fresh_law_commands(bag, "joint2", k_back, held, 300) == [
             cmds[k] for k in range(k_back, k_back + 300)
         ]
