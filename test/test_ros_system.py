@@ -63,7 +63,7 @@ _ROTATE = itertools.count(os.getpid() % len(DOMAIN_POOL))
 DURATION = 1.0
 STEPS = 1000  # DURATION / 1 ms control period
 #: metrics.json keys a ROS run adds to the in-process metrics
-ROS_EXTRA_KEYS = {"backend", "mode", "domain_id", "run_wall_time_s", "ros"}
+ROS_EXTRA_KEYS = {"backend", "mode", "domain_id", "run_wall_time_s", "ros", "status", "lost"}
 STORE = get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -199,6 +199,7 @@ def test_lockstep_run_equals_inprocess_run(lockstep, config, kind):
         and metrics["mode"] == "lockstep"
         and metrics["domain_id"] == r.domain_id
     )
+    assert metrics["status"] == "finished" and metrics["lost"] == []  # every module throughout
     got = {k: metrics[k] for k in expect}
     expect = json.loads(json.dumps(expect))
     # the only metric computed from phi (reconstructed, see above)
@@ -353,7 +354,8 @@ def test_module_nodes_publish_their_command(graph_run):
             interfaces.DIAGNOSTICS,
             "/parameter_events",
             "/rosout",
-        }  # the last two: every rclpy node
+            f"/{m}/controller/transition_event",
+        }  # the last three: every rclpy node, every managed (lifecycle) node
         assert set(pubs) <= allowed, sorted(set(pubs) - allowed)
     # and the simulator is who listens to the commands
     sim_subs = g["nodes"]["/plant_simulator"]["subscribers"]
