@@ -535,9 +535,10 @@ class PlantSimulator(Node):
 
         From the next step until it rejoins (:meth:`release_state`) or the episode ends: a
         node that starts or is activated again can start its law from that torque (a bumpless
-        start).
+        start). It is the torque the plant applies: ``u`` within the motor's limit.
         """
-        self._state_layouts[i] = HeldState(self.names[i], u)
+        lim = self.core.plant.limit[i]
+        self._state_layouts[i] = HeldState(self.names[i], min(max(u, -lim), lim))
 
     def release_state(self, i: int) -> None:
         """Send module i's states without a held torque again (it rejoined)."""
