@@ -261,8 +261,15 @@ class ModuleController(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
-        """Leave the arm's loop: announce ``inactive`` and answer no more states."""
+        """
+        Leave the arm's loop: announce ``inactive`` and answer no more states.
+
+        It drops the reference samples it holds and takes no more until it is active again: the
+        simulator starts its reference again when it rejoins, and a sample kept from before
+        could be used for the rejoin's first step (its state can come before the new chunk).
+        """
         self.active = False
+        self._refs, self._states = {}, {}
         self._state_text = INACTIVE
         if self._announce_on:
             self.announce(INACTIVE)
@@ -392,8 +399,8 @@ class ModuleController(LifecycleNode):
         step at ``header.stamp + points[j].time_from_start``. A chunk of a later episode drops
         the samples of the earlier one from its start on; a chunk of an earlier one is stale.
         """
-        if self.pub_announce is None:
-            return  # released (cleanup, shutdown): an event still queued
+        if not self.active:
+            return  # inactive (or released): its reference starts again when it rejoins
         try:
             start, _, points = cdr.decode_joint_trajectory(data)
         except cdr.CdrError as exc:
