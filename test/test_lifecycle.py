@@ -168,3 +168,75 @@ def _fresh_law_commands(bag, module: str, k0: int, held: float, steps: int) -> l
             ctl.reset(meas, ref, k * 1e-3, held_torque=held)
         out.append(ctl.step(meas, ref, k * 1e-3))
     return out
+
+
+_TRANSITIONS = r"""
+import json, sys, time
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from reconfig_insmc.core import interfaces
+from reconfig_insmc.ros import common as rc
+rclpy.init(args=["x", "--ros-args", "-r", "__ns:=/joint1", "-r", "__node:=controller",
+                 "--params-file", sys.argv[1], "-p", "autostart:=false"])
+from reconfig_insmc.ros.module_controller import ModuleController
+node = ModuleController()
+seen = []
+def take(m):
+    v = {kv.key: kv.value for kv in m.values}
+    seen.append((m.message, v.get("instance"), v.get("writer")))
+node.create_subscription(DiagnosticStatus, interfaces.MODULES, take, rc.RECORDER_LATCHED_QOS)
+def spin(s=0.3):
+    end = time.monotonic() + s
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.02)
+out = {"start": node._state_machine.current_state[1]}
+for name in ("configure", "activate", "deactivate", "activate", "deactivate", "cleanup",
+             "configure", "activate", "shutdown"):
+    ok = getattr(node, "trigger_" + name)().to_label()
+    spin()
+    out.setdefault("steps", []).append([name, ok, node._state_machine.current_state[1]])
+out["seen"] = seen
+print(json.dumps(out))
+"""
+
+
+def test_the_transitions_announce_the_module_as_the_simulator_reads_it(tmp_path):
+    """
+    The lifecycle of one module node, driven in its own process, and what it announces.
+
+    Unconfigured (``autostart: false``) it announces nothing; each activation announces
+    ``module announcement`` with a new instance, each deactivation ``inactive`` with the same
+    one; the command writer is kept across activations and made anew by a configure after a
+    cleanup; cleanup and shutdown announce ``leaving``.
+    """
+    from reconfig_insmc.core.config import load_arm_config
+    from reconfig_insmc.runner import write_module_params
+
+    params = tmp_path / "joint1.yaml"
+    write_module_params(load_arm_config("a"), "insmc", params, only="joint1")
+    env = _node_env(free_domain())
+    p = subprocess.run(
+        [sys.executable, "-c", _TRANSITIONS, str(params)], env=env, capture_output=True,
+        text=True, timeout=120,
+    )
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["start"] == "unconfigured"
+    assert [s[2] for s in out["steps"]] == [
+        "inactive", "active", "inactive", "active", "inactive", "unconfigured", "inactive",
+        "active", "finalized",
+    ] and all(s[1] == "transition_success" for s in out["steps"]), out["steps"]
+    # the announcements in order, without the re-announcements of matched counts
+    seen = []
+    for s in out["seen"]:
+        if not seen or seen[-1] != tuple(s):
+            seen.append(tuple(s))
+    msgs = [m for m, _, _ in seen]
+    assert msgs == [
+        "module announcement", "inactive", "module announcement", "inactive", "leaving",
+        "module announcement", "leaving",
+    ], seen
+    inst = [i for _, i, _ in seen]
+    writers = [w for _, _, w in seen]
+    assert inst[0] == inst[1] != inst[2] == inst[3] == inst[4] != inst[5] == inst[6]
+    assert writers[0] == writers[4] != writers[5] == writers[6]

@@ -214,12 +214,13 @@ class ModuleController(LifecycleNode):
         #: so the simulator knows the recorder's reader still has it
         self.writer = f"{os.getpid()}-{time.time_ns()}"
         self.pub_diag = self.create_publisher(DiagnosticArray, interfaces.DIAGNOSTICS, rc.STEP_QOS)
-        self.sub_state = self.create_subscription(
-            JointState, interfaces.STATE, self.on_state, rc.STEP_QOS, raw=True
-        )
-        self.sub_reference = self.create_subscription(
-            JointTrajectory, interfaces.REFERENCE, self.on_reference, rc.STEP_QOS, raw=True
-        )
+        if getattr(self, "sub_state", None) is None:  # kept across a cleanup (_release)
+            self.sub_state = self.create_subscription(
+                JointState, interfaces.STATE, self.on_state, rc.STEP_QOS, raw=True
+            )
+            self.sub_reference = self.create_subscription(
+                JointTrajectory, interfaces.REFERENCE, self.on_reference, rc.STEP_QOS, raw=True
+            )
         self.pub_announce = self.create_publisher(
             DiagnosticStatus, interfaces.MODULES, rc.LATCHED_QOS
         )
@@ -279,7 +280,7 @@ class ModuleController(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
-        """Take the module off the arm (``leaving``) and release its topics and timers."""
+        """Take the module off the arm (``leaving``) and release its publishers and timers."""
         self._release()
         return TransitionCallbackReturn.SUCCESS
 
@@ -296,8 +297,8 @@ class ModuleController(LifecycleNode):
         for t in self._timers:
             self.destroy_timer(t)
         self._timers = []
-        for sub in (self.sub_state, self.sub_reference):
-            self.destroy_subscription(sub)
+        # the subscriptions stay until the node is destroyed (their callbacks do nothing now):
+        # in arm_host the simulator's thread takes the state subscription itself
         for pub in (self.pub_command, self.pub_diag, self.pub_announce):
             self.destroy_publisher(pub)
         self.pub_announce = None
