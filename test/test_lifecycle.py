@@ -22,7 +22,13 @@ pytest.importorskip("rclpy")
 
 from _ros_procs import SESSION_VAR, TEST_DIR  # noqa: E402
 from test_reconfiguration import _Cli, _node_env  # noqa: E402
-from test_ros_system import SESSION, free_domain, leftovers_killed, wait_until  # noqa: E402
+from test_ros_system import (  # noqa: E402
+    SESSION,
+    free_domain,
+    leftovers_killed,
+    read,
+    wait_until,
+)
 from reconfig_insmc.bag.mcap_io import read_messages  # noqa: E402
 from reconfig_insmc.core import interfaces  # noqa: E402
 
@@ -36,14 +42,16 @@ def session_mark():
         yield
 
 
-def _operate(tmp_path, mode: str):
+def _operate(tmp_path, mode: str, processes: str = "per-node"):
     """Run A in ``mode``; 1 s into it deactivate joint2, 0.3 s later activate it again."""
     did = free_domain()
     cli = _Cli(
         tmp_path,
         ["--config", "a", "--controller", "insmc", "--mode", mode, "--duration", "10",
-         "--domain-id", str(did)],
+         "--domain-id", str(did), "--processes", processes],
     )
+    if processes == "one":  # the simulator's log is the host's
+        cli.sim_log = lambda: read(cli.out / "logs" / "arm_host.log")
     try:
         wait_until(
             lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs
@@ -72,11 +80,21 @@ def _effort_of_states(bag, module: str) -> dict:
     }
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize(
+    "mode,processes",
+    [("lockstep", "per-node"), ("realtime", "per-node"), ("lockstep", "one"), ("realtime", "one")],
+)
 def test_deactivate_takes_a_module_out_of_the_running_arm_and_activate_brings_it_back(
-    tmp_path, mode
+    tmp_path, mode, processes
 ):
-    code, replies, cli = _operate(tmp_path, mode)
+    """
+    Deactivate, then activate joint2 of a running A: lockstep and realtime, per node and in one
+    process.
+
+    In one process (``arm_host``) the node's lifecycle services are served by the process's
+    one executor, as its other callbacks are.
+    """
+    code, replies, cli = _operate(tmp_path, mode, processes)
     logs = cli.logs()
     assert [(r["action"], r.get("state", r.get("success"))) for r in replies] == [
         ("get", "active"), ("deactivate", True), ("get", "inactive"), ("activate", True),
