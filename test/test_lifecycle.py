@@ -88,8 +88,7 @@ def test_deactivate_takes_a_module_out_of_the_running_arm_and_activate_brings_it
     tmp_path, mode, processes
 ):
     """
-    Deactivate, then activate joint2 of a running A: lockstep and realtime, per node and in one
-    process.
+    Deactivate, then activate joint2 of a running A: in lockstep and realtime, in both layouts.
 
     In one process (``arm_host``) the node's lifecycle services are served by the process's
     one executor, as its other callbacks are.
