@@ -29,8 +29,7 @@ them. Exit code: the simulator's; else the recorder's if it could not complete t
 
 Re-assembly while running: the plan's ``schedule`` (``run --schedule``) lists, per planned
 pause, the module nodes that shut down and those, planned unconfigured (``autostart: false``),
-that are configured and activated then (:class:`HostSchedule`); module processes started by
-hand can join an ``arm_host`` arm as they join any other.
+that are configured and activated then (:class:`HostSchedule`).
 """
 
 from __future__ import annotations
