@@ -190,10 +190,6 @@ def cmd_run(args) -> int:
     from reconfig_insmc.runner import RunError, ScheduleError, run
 
     _check_node_environment()
-    if args.processes == "one" and args.schedule:
-        raise UserError(
-            "--schedule starts and stops module processes: it needs --processes per-node"
-        )
     out = _writable_dir(args.out)
     try:
         m = run(
@@ -230,7 +226,31 @@ def cmd_run(args) -> int:
     )
     for text in m.get("faults", []):
         print(f"error: the run finished with a fault: {text}", file=sys.stderr)
-    return 1 if m.get("aborted") or m.get("faults") else 0
+    return run_exit_code(m)
+
+
+def run_exit_code(m: dict) -> int:
+    """
+    Return ``run``'s exit code for the metrics of a run that went to its end or aborted.
+
+    1: the plant stopped the run early; 3 (``degraded``): every step ran, but a module was lost
+    and never rejoined (``lost``: the module, and from when to when); 1: a module node died
+    (``faults``), even though it was replaced; 0: none of these.
+    """
+    from reconfig_insmc.runner import EXIT_DEGRADED
+
+    if m.get("aborted"):
+        return 1
+    if m.get("status") == "degraded":
+        for g in m.get("lost", []):
+            if g.get("t_rejoined") is None and g.get("t_left") is None:
+                print(
+                    f"warning: degraded run: module {g['module']} lost at t = "
+                    f"{g['t_lost']:g} s and never rejoined",
+                    file=sys.stderr,
+                )
+        return EXIT_DEGRADED
+    return 1 if m.get("faults") else 0
 
 
 def cmd_plot(args) -> int:
@@ -599,7 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("per-node", "one"),
         default="per-node",
         help="per-node: one process per node (the decentralized run); one: every node in one "
-        "arm_host process with one executor (the fast run; no --schedule)",
+        "arm_host process with one executor (the fast run)",
     )
     u.add_argument(
         "--realtime-priority",

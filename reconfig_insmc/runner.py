@@ -36,6 +36,12 @@ DOMAIN_RANGE = range(1, 101)  # ROS_DOMAIN_ID values the runner hands out
 LOCK_DIR = Path(tempfile.gettempdir()) / "reconfig_insmc_domains"
 
 
+#: the simulator's exit codes of a run that went to its end: 0, and 3 (``degraded``: a module
+#: was lost and never rejoined; ``reconfig_insmc.ros.common.EXIT_DEGRADED``)
+SIM_DONE = (0, 3)
+#: ``reconfig-insmc run``'s exit code of a degraded run
+EXIT_DEGRADED = 3
+
 #: how the nodes of a run are spread over processes (``run(processes=...)``)
 PROCESSES = ("per-node", "one")
 
@@ -417,15 +423,12 @@ def run(
     starts module nodes so that the arm becomes that configuration. An existing recording in
     ``out`` is kept unless ``overwrite`` (then it is replaced). ``processes``: ``per-node``
     (one process per node, the decentralized run) or ``one`` (every node in one ``arm_host``
-    process, the fast run; no ``schedule``). ``realtime_priority``: the nodes' SCHED_FIFO
+    process, the fast run; a ``schedule`` moves its module nodes through their lifecycle
+    transitions there). ``realtime_priority``: the nodes' SCHED_FIFO
     priority (0: normal scheduling).
     """
     if processes not in PROCESSES:
         raise RunError(f"processes must be {' or '.join(PROCESSES)}, got {processes!r}")
-    if processes == "one" and schedule:
-        raise RunError(
-            "--schedule starts and stops module processes: it needs --processes per-node"
-        )
     cfg = load_arm_config(config)
     duration = cfg.simulation.duration if duration is None else float(duration)
     cfg = cfg.with_duration(duration)
@@ -546,10 +549,16 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
                 else:
                     sim = proc
             if specs:  # --processes one: every node in one arm_host process
-                from reconfig_insmc.launch_plan import host_plan
+                from reconfig_insmc.launch_plan import host_plan, host_schedule
 
+                # the nodes of later arms too: arm_host moves them through their transitions
+                # at the scheduled pauses (the runner starts and stops no process then)
+                added, sched = host_schedule(
+                    cfg, [(c.t, c.cfg) for c in changes], controller,
+                    lambda name, c: params_file(out, name, c),
+                )
                 plan_path = out / "host_plan.json"
-                plan_path.write_text(json.dumps(host_plan(specs), indent=1) + "\n")
+                plan_path.write_text(json.dumps(host_plan(specs + added, sched), indent=1) + "\n")
                 sim = recorder = sup.start(
                     "arm_host",
                     "simulator",
@@ -559,7 +568,7 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
                     target=["-m", "reconfig_insmc.ros.arm_host", str(plan_path)],
                 )
                 sim.expected_exit = True
-            plan = list(changes)
+            plan = list(changes) if opts.processes != "one" else []  # arm_host's own
             current = [cfg]
 
             def on_pause() -> None:
@@ -669,7 +678,7 @@ def _wait(
                 faults.append(text)
                 print(f"warning: {text}", file=sys.stderr, flush=True)
                 continue
-            if p is sim and code == 0:
+            if p is sim and code in SIM_DONE:
                 continue
             if p is recorder and code == 0 and sim.popen.poll() is not None:
                 return
@@ -678,7 +687,7 @@ def _wait(
                 f"{what} {p.label!r} (pid {p.pid}) {_describe_exit(code)}; "
                 f"log {p.log}:\n{_tail(p.log)}"
             )
-        if sim.popen.poll() == 0 and recorder.popen.poll() == 0:
+        if sim.popen.poll() in SIM_DONE and recorder.popen.poll() in SIM_DONE:
             return
         if time.monotonic() > end:
             raise RunError(
@@ -718,10 +727,15 @@ def _metrics_from_recording(
         k: _num(v)
         for k, v in status.items()
         if not k.startswith(interfaces.COUNT_PREFIX)
-        and k not in ("events", "controllers", "aborted", "episodes")
+        and k not in ("events", "controllers", "aborted", "episodes", "lost", "pauses")
     }
+    if status.get("pauses"):  # each re-assembly's pause and its parts (wall s)
+        ros["pauses"] = json.loads(status["pauses"])
     extra = {
         "backend": "ros",
+        "status": status.get("state"),  # finished, degraded or failed
+        # each loss of a module: {"module", "t_lost", "t_rejoined" (None: never)} (s)
+        "lost": json.loads(status.get("lost") or "[]"),
         "mode": status.get("mode"),
         "domain_id": domain_id,
         "run_wall_time_s": wall,

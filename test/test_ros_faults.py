@@ -29,13 +29,16 @@ def _fake_module_run(
     answered=ANSWERED,
     config="a",
     steps=STEPS,
-    expect_sim=0,
+    expect_sim=3,
+    version=None,
+    startup_timeout=60.0,
 ):
     """
     Run joint1's real node and a fake joint2 that answers ``answered`` states, then is silent.
 
     The fake answers with ``effort``. Return (events, joint2's applied torques, last
-    /run_status values).
+    /run_status values). ``expect_sim``: the simulator's exit code; by default 3, a degraded
+    run (joint2 is lost and nothing replaces it).
     """
     cfg = load_arm_config(config).with_duration(steps * 1e-3)
     env = ros_env(domain_id)
@@ -76,6 +79,7 @@ def _fake_module_run(
                     "hd17_elbow",
                     str(answered),
                     str(effort),
+                    *([version] if version is not None else []),
                 ],
                 env,
                 tmp_path,
@@ -97,7 +101,7 @@ def _fake_module_run(
                 "-p",
                 f"timeout_policy:={policy}",
                 "-p",
-                "startup_timeout_s:=60.0",
+                f"startup_timeout_s:={float(startup_timeout)}",
             ],
             env,
             tmp_path,
@@ -111,7 +115,7 @@ def _fake_module_run(
     status = [m for _, _, _, m in read_messages(bag, topics=[interfaces.RUN_STATUS])][-1]
     values = {kv.key: kv.value for kv in status.values}
     values["state"] = status.message
-    events = json.loads(values["events"])
+    events = json.loads(values.get("events", "[]"))  # none if the run never started
     applied = np.array(
         [list(m.effort)[3] for _, _, _, m in read_messages(bag, topics=[interfaces.JOINT_STATES])]
     )
@@ -120,9 +124,42 @@ def _fake_module_run(
     return events, applied, values
 
 
+@pytest.mark.parametrize("version", ["2", "none"])
+def test_a_module_of_another_interface_version_is_refused_at_once(tmp_path, version):
+    """
+    A module that announces another interface version (or none) is refused when it announces.
+
+    An event ``module_refused`` (ERROR on ``/diagnostics``) and a log line name both versions
+    at once; the module never joins the arm, so this run, which needs it, cannot start: the
+    simulator stops after ``startup_timeout_s`` naming the refusal, exit 2.
+    """
+    events, applied, values = _fake_module_run(
+        tmp_path, "hold", 148 if version == "2" else 149, expect_sim=2, version=version,
+        startup_timeout=6.0,
+    )
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    assert values["state"] == "failed" and events == []
+    shown = "2" if version == "2" else "none"
+    refused = [
+        s
+        for _, _, _, m in read_messages(tmp_path / "run.mcap", topics=[interfaces.DIAGNOSTICS])
+        for s in m.status
+        if s.name == "plant_simulator/module_refused"
+    ]
+    assert len(refused) == 1 and refused[0].hardware_id == "joint2", refused
+    assert refused[0].level == DiagnosticStatus.ERROR
+    text = f"speaks interface version {shown}"
+    assert text in refused[0].message and "this simulator speaks version 3" in refused[0].message
+    err = values["stderr"]
+    assert text in err, err  # the log line
+    assert "joint2 (refused: interface version " + shown in err and "Traceback" not in err, err
+    assert len(applied) == 0  # no step ran
+
+
 def _silent_module_run(tmp_path, policy, domain_id):
-    events, applied, _ = _fake_module_run(tmp_path, policy, domain_id)
-    return events, applied
+    events, applied, values = _fake_module_run(tmp_path, policy, domain_id)
+    return events, applied, values
 
 
 def test_a_non_finite_command_is_refused_by_the_simulator(tmp_path):
@@ -133,7 +170,14 @@ def test_a_non_finite_command_is_refused_by_the_simulator(tmp_path):
     ), events
     assert [e["kind"] for e in events if e["module"] == "joint2"].count("module_lost") == 1
     assert len(applied) == STEPS and np.all(applied == 0.0)  # never applied: held 0 N m throughout
-    assert values["state"] == "finished"
+    # every step ran, without joint2 from its first refused command on: degraded, not finished
+    assert values["state"] == "degraded"
+    assert json.loads(values["lost"]) == [
+        {
+            "module": "joint2", "t_lost": pytest.approx(0.0, abs=2e-3), "t_rejoined": None,
+            "t_left": None,
+        }
+    ]
 
 
 def test_the_plant_leaving_its_domain_ends_the_run_with_a_named_event(tmp_path):
@@ -184,7 +228,9 @@ def rc_root():
 
 @pytest.mark.parametrize("policy,held", [("hold", EFFORT), ("brake", 0.0)])
 def test_a_silent_module_fires_the_timeout_policy_as_an_event(tmp_path, policy, held):
-    events, applied = _silent_module_run(tmp_path, policy, 141 if policy == "hold" else 142)
+    events, applied, values = _silent_module_run(
+        tmp_path, policy, 141 if policy == "hold" else 142
+    )
     # the first step without an answer times out and the module is lost: the simulator waits
     # no more for it, and applies the policy until it answers again
     timeouts = [e for e in events if e["kind"] == "lockstep_timeout"]
@@ -198,6 +244,12 @@ def test_a_silent_module_fires_the_timeout_policy_as_an_event(tmp_path, policy, 
         applied[:ANSWERED], EFFORT
     )  # joint2's motor torque, answered steps
     np.testing.assert_array_equal(applied[ANSWERED:], held)  # then the policy
+    # the run ran every step, but never got joint2 back: degraded (the simulator exits 3),
+    # with the module and the time of its loss, and no rejoin
+    assert values["state"] == "degraded" and int(values["steps"]) == STEPS
+    assert json.loads(values["lost"]) == [
+        {"module": "joint2", "t_lost": lost[0]["t"], "t_rejoined": None, "t_left": None}
+    ]
 
 
 def test_a_module_refuses_bad_input_by_name_and_never_commands_beyond_its_limit(tmp_path):

@@ -17,8 +17,13 @@ episode. A sample whose ``time_from_start`` is not after the last one starts a n
 (the simulator re-assembled the arm): the controller is rebuilt from its parameters, so its
 integral states start again from the error at the first step of the episode.
 
-Leaving: on SIGINT or SIGTERM the node publishes a last announcement with message ``leaving``
-(the simulator takes the module out of the arm and re-assembles it), then exits 0.
+Managed node: a ``rclpy.lifecycle.LifecycleNode`` (configure, activate, deactivate, cleanup,
+shutdown through ``~/change_state``; docs/interfaces.md, "Managed module nodes"). With the
+``autostart`` parameter (default true) the process configures and activates it at start.
+
+Leaving: on SIGINT or SIGTERM the node shuts down: it publishes a last announcement with
+message ``leaving`` (the simulator takes the module out of the arm and re-assembles it), then
+exits 0.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -57,6 +62,8 @@ from reconfig_insmc.core.module_params import (
 
 NODE_NAME = "module_controller"
 ANNOUNCED = "module announcement"  #: message of an announcement of a module that is running
+INACTIVE = interfaces.INACTIVE  #: message of an announcement of a module deactivated
+VERSION_KEY = interfaces.INTERFACE_VERSION_KEY  #: the announcement's interface version
 
 
 def _describe(name: str) -> str:
@@ -75,6 +82,7 @@ _DESCRIPTIONS = {
     "mount.rpy_rad": "mounting in the previous flange frame: roll, pitch, yaw (rad)",
     "announce": "announce the module on the latched /modules topic",
     "heartbeat_rate_hz": "status on /diagnostics per second of wall time (0: none)",
+    "autostart": "configure and activate the node at start (false: wait for ~/change_state)",
 }
 
 
@@ -118,6 +126,7 @@ def node_parameters() -> dict:
             for name, p in laws.items()
         }
     )
+    spec["autostart"] = rc.Param(True, _DESCRIPTIONS["autostart"])
     spec["heartbeat_rate_hz"] = rc.Param(
         1.0, _DESCRIPTIONS["heartbeat_rate_hz"], range=(0.0, 100.0)
     )
@@ -130,23 +139,70 @@ def node_parameters() -> dict:
     return spec
 
 
-class ModuleController(Node):
-    """The module node: a thin shell around the core's law (``controller`` names it)."""
+class ModuleController(LifecycleNode):
+    """
+    The module node: a thin shell around the core's law (``controller`` names it).
+
+    A managed (lifecycle) node (docs/interfaces.md, "Managed module nodes"): ``configure``
+    validates the parameters and builds the law and the node's topics, ``activate`` announces
+    the module and joins the arm (a new ``instance``: the simulator takes it through its rejoin
+    check), ``deactivate`` announces it ``inactive`` and stops answering (the simulator holds
+    its torque), ``cleanup`` and ``shutdown`` announce ``leaving`` and release the topics.
+    With ``autostart`` (the default) the process configures and activates it at start.
+    """
 
     def __init__(self, **node_kwargs):
         """
-        Make the node; ``node_kwargs`` go to ``rclpy.node.Node``.
+        Make the node and declare its parameters; ``node_kwargs`` go to ``rclpy.node.Node``.
 
         ``cli_args`` and ``use_global_arguments=False`` give each node of a shared process
-        (``arm_host``) its own ``--ros-args``.
+        (``arm_host``) its own ``--ros-args``. The node is unconfigured: :meth:`start` (or
+        ``~/change_state``) configures and activates it.
         """
         super().__init__(
             "controller",
             parameter_overrides=[Parameter("use_sim_time", value=True)],
             **node_kwargs,
         )
-        params = rc.declare_parameters(self, node_parameters(), ParameterError)
-        self.module = params["module"] or self.get_namespace().strip("/").split("/")[-1]
+        self._declared = rc.declare_parameters(self, node_parameters(), ParameterError)
+        self.module = self._declared["module"] or self.get_namespace().strip("/").split("/")[-1]
+        self.configure_error: ParameterError | None = None  # why the last configure failed
+        self.active = False  # answering states (the lifecycle state ``active``)
+        self.instance = ""  # one per activation: the simulator tells a rejoin by it
+        self.held_torque: float | None = None  # see on_state
+        self._held_ns = -1
+        self._timers: list = []
+        self._starting = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, force: bool = False) -> None:
+        """Configure and activate the node (``autostart``, or ``force``); raise its error."""
+        if not (force or self._declared["autostart"]):
+            return
+        self._starting = True  # its error is the process's one line, not a log line too
+        try:
+            ok = self.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        finally:
+            self._starting = False
+        if not ok:
+            raise self.configure_error or ParameterError("configure failed")
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            raise ParameterError(f"module {self.module}: activate failed")
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        """Validate the parameters, build the law, and make the topics and the timers."""
+        try:
+            self._configure()
+        except ParameterError as exc:
+            self.configure_error = exc
+            if not self._starting:  # asked through ~/change_state: the operator's log line
+                self.get_logger().error(f"configure: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.configure_error = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
+        params = dict(self._declared)
         if not self.module:
             raise ParameterError("parameter 'module' is empty and the node has no namespace")
         params["module"] = self.module
@@ -156,8 +212,8 @@ class ModuleController(Node):
         self.failure = ""  # why the law failed (the module then sends no more commands)
         self._overrun = 0  # steps slower than the control period (processor time)
         self.mount = mounting(params)
-        self.instance = f"{os.getpid()}-{time.time_ns()}"
         self._last_tau_ns = -1
+        self._fresh = False  # the law starts afresh at the next step (activated again)
         self.episodes = 0
         self.torque_limit = float(params["nominal.torque_limit_nm"])
         self.kind = params["controller"]
@@ -177,13 +233,17 @@ class ModuleController(Node):
         self._last_text = ""
         self._command = cdr.joint_state_layout([self.module + "_motor"], 0, 0, 1)
         self.pub_command = self.create_publisher(JointState, interfaces.COMMAND, rc.STEP_QOS)
+        #: this command writer, named in the announcement: a node activated again keeps it,
+        #: so the simulator knows the recorder's reader still has it
+        self.writer = f"{os.getpid()}-{time.time_ns()}"
         self.pub_diag = self.create_publisher(DiagnosticArray, interfaces.DIAGNOSTICS, rc.STEP_QOS)
-        self.sub_state = self.create_subscription(
-            JointState, interfaces.STATE, self.on_state, rc.STEP_QOS, raw=True
-        )
-        self.sub_reference = self.create_subscription(
-            JointTrajectory, interfaces.REFERENCE, self.on_reference, rc.STEP_QOS, raw=True
-        )
+        if getattr(self, "sub_state", None) is None:  # kept across a cleanup (_release)
+            self.sub_state = self.create_subscription(
+                JointState, interfaces.STATE, self.on_state, rc.STEP_QOS, raw=True
+            )
+            self.sub_reference = self.create_subscription(
+                JointTrajectory, interfaces.REFERENCE, self.on_reference, rc.STEP_QOS, raw=True
+            )
         self.pub_announce = self.create_publisher(
             DiagnosticStatus, interfaces.MODULES, rc.LATCHED_QOS
         )
@@ -191,18 +251,80 @@ class ModuleController(Node):
         self._matched = (0, 0, 0)  # command readers, state writers, reference writers matched
         rc.realtime_scheduling(self, params["realtime_priority"])
         self._announce_on = bool(params["announce"])
-        if self._announce_on:
-            self.announce()
+        self._state_text = INACTIVE
         # the periodic work, on the steady clock: it goes on while the sim clock is paused
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.1, self.check_matched, clock=steady)
+        self._timers = [self.create_timer(0.1, self.check_matched, clock=steady)]
         if params["heartbeat_rate_hz"]:
+            self._timers.append(
+                self.create_timer(1.0 / params["heartbeat_rate_hz"], self.heartbeat, clock=steady)
+            )
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        """
+        Join the arm: announce the module as a new instance, and answer states from now on.
+
+        The simulator takes a node activated again (or restarted) through its rejoin check:
+        its reference starts again at the step it rejoins at (or the next), where the law
+        starts afresh (:meth:`new_episode`), from the measured state and the torque the
+        simulator held for the module (:attr:`held_torque`).
+        """
+        self.instance = f"{os.getpid()}-{time.time_ns()}"
+        self._states = {}
+        self._fresh = self.episodes > 0 or self._last_k_ns >= 0  # activated again: start afresh
+        self.active = True
+        self._state_text = ANNOUNCED
+        if self._announce_on:
+            self.announce()
+        if self._declared["heartbeat_rate_hz"]:
             self.heartbeat()
-            self.create_timer(1.0 / params["heartbeat_rate_hz"], self.heartbeat, clock=steady)
         self.get_logger().info(
-            f"module {self.module} (type {self.type_name}, index {self.index}) running "
+            f"module {self.module} (type {self.type_name}, index {self.index}) active: "
             f"{self.kind.upper()} at {1.0 / self.controller.h:g} Hz"
         )
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        """
+        Leave the arm's loop: announce ``inactive`` and answer no more states.
+
+        It drops the reference samples it holds and takes no more until it is active again: the
+        simulator starts its reference again when it rejoins, and a sample kept from before
+        could be used for the rejoin's first step (its state can come before the new chunk).
+        """
+        self.active = False
+        self._refs, self._states = {}, {}
+        self._state_text = INACTIVE
+        if self._announce_on:
+            self.announce(INACTIVE)
+        self.get_logger().info(
+            f"module {self.module} inactive: the simulator holds its torque"
+        )
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        """Take the module off the arm (``leaving``) and release its publishers and timers."""
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        """As cleanup, from any state: the module leaves the arm."""
+        self.active = False
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        if getattr(self, "pub_announce", None) is None:
+            return  # never configured
+        self.leave()
+        for t in self._timers:
+            self.destroy_timer(t)
+        self._timers = []
+        # the subscriptions stay until the node is destroyed (their callbacks do nothing now):
+        # in arm_host the simulator's thread takes the state subscription itself
+        for pub in (self.pub_command, self.pub_diag, self.pub_announce):
+            self.destroy_publisher(pub)
+        self.pub_announce = None
 
     def announce(self, message: str = ANNOUNCED) -> None:
         """
@@ -218,6 +340,7 @@ class ModuleController(Node):
             message=message,
         )
         s.values = [
+            KeyValue(key=VERSION_KEY, value=str(interfaces.INTERFACE_VERSION)),
             KeyValue(key="index", value=str(self.index)),
             KeyValue(key="type", value=self.type_name),
             KeyValue(key="controller", value=self.kind),
@@ -228,6 +351,7 @@ class ModuleController(Node):
             ),
             KeyValue(key="instance", value=self.instance),
             KeyValue(key="failure", value=self.failure),
+            KeyValue(key="writer", value=self.writer),
             KeyValue(key="command_subscribers", value=str(self._matched[0])),
             KeyValue(key="state_publishers", value=str(self._matched[1])),
             KeyValue(key="reference_publishers", value=str(self._matched[2])),
@@ -246,6 +370,8 @@ class ModuleController(Node):
         in between is lost to that reader (or comes only with the writer's next heartbeat), so
         the simulator waits until every module reports its own side of the matching.
         """
+        if self.pub_announce is None:
+            return  # released (cleanup, shutdown): a timer event still queued
         n = (
             self.pub_command.get_subscription_count(),
             self.sub_state.get_publisher_count(),
@@ -253,8 +379,8 @@ class ModuleController(Node):
         )
         if n != self._matched:
             self._matched = n
-            if self._announce_on:
-                self.announce()
+            if self._announce_on and self.instance:  # announced since its first activation
+                self.announce(self._state_text)
 
     def leave(self, timeout_s: float = 1.0) -> None:
         """Tell the simulator this module is being taken off the arm, and wait until it heard."""
@@ -267,11 +393,15 @@ class ModuleController(Node):
     # ------------------------------------------------------------------ callbacks
     def on_state(self, data: bytes) -> None:
         """Take step k's state (serialized); compute once step k's reference sample is here."""
+        if not self.active:
+            return  # inactive: the simulator holds the module's torque
         try:
-            k, pos, vel, _ = cdr.decode_joint_state(data)
+            k, pos, vel, held = cdr.decode_joint_state(data)
         except cdr.CdrError as exc:
             self.warn(f"refused a state: {exc}", level=DiagnosticStatus.ERROR)
             return
+        if held:  # the torque the simulator holds in the module's place (N m, motor side)
+            self.held_torque, self._held_ns = held[0], k
         if len(pos) != 2 or len(vel) != 2:
             self.warn(
                 f"refused step at {k * 1e-9:.4f} s: state must carry 2 positions and 2 "
@@ -294,6 +424,8 @@ class ModuleController(Node):
         step at ``header.stamp + points[j].time_from_start``. A chunk of a later episode drops
         the samples of the earlier one from its start on; a chunk of an earlier one is stale.
         """
+        if not self.active:
+            return  # inactive (or released): its reference starts again when it rejoins
         try:
             start, _, points = cdr.decode_joint_trajectory(data)
         except cdr.CdrError as exc:
@@ -327,13 +459,14 @@ class ModuleController(Node):
             return
         if self.failure:
             return  # the law failed: the module is lost to the arm, its reason announced
-        if tau_ns <= self._last_tau_ns:
-            self.new_episode(k_ns)
         ref, t = JointReference(y, dy, d2y), k_ns * 1e-9
+        if tau_ns <= self._last_tau_ns or self._fresh:
+            self._fresh = False
+            self.new_episode(k_ns)
         law = self.controller
         try:
-            if self._needs_reset:
-                law.reset(meas, ref, t)
+            if self._needs_reset:  # bumpless after a hold: the held torque (docs/controllers.md)
+                law.reset(meas, ref, t, self._held_at(k_ns))
                 self._needs_reset = False
             c0 = time.thread_time()
             u = law.step(meas, ref, t)
@@ -390,13 +523,38 @@ class ModuleController(Node):
         if self._announce_on:
             self.announce()
 
+    def _held_at(self, k_ns: int) -> float | None:
+        """
+        Return the torque (N m) the simulator held for the module, if recent, else None.
+
+        The ``effort`` of its last state that carried one, within the last ``HELD_FOR_STEPS``
+        steps: what a law restarted after a hold (a rejoin) starts from, bumplessly.
+        """
+        held = self.held_torque
+        if held is not None and k_ns - self._held_ns > HELD_FOR_STEPS * self._period_ns():
+            return None  # from a hold long past
+        return held
+
     def new_episode(self, k_ns: int) -> None:
-        """Start a new episode (arm re-assembled): a fresh controller, z1(0) = -e1(0) (eq. 8)."""
+        """
+        Start a new episode (arm re-assembled, or the module rejoined): a fresh controller.
+
+        It is reset at the episode's first step, from the measured state, the reference sample
+        and (after a hold) the held torque (:meth:`_held_at`): its integral states start from
+        the error it finds, z1(0) = -e1(0) (eq. 8), and its first command is the held torque.
+        """
         self.controller = controller_from_parameters(self.params)
         self._needs_reset = True
+        held = self._held_at(k_ns)
         self._events_sent = 0
         self.episodes += 1
-        self.get_logger().info(f"new episode at {k_ns * 1e-9:.4f} s: controller reset")
+        self.get_logger().info(
+            f"new episode at {k_ns * 1e-9:.4f} s: controller reset"
+            + (f" (held torque {held:.6g} N m)" if held is not None else "")
+        )
+
+    def _period_ns(self) -> int:
+        return int(round(self.controller.h * 1e9))
 
     def warn(self, text: str, level=DiagnosticStatus.WARN) -> None:
         """Log ``text`` and publish it as an event on ``/diagnostics`` at once."""
@@ -412,6 +570,8 @@ class ModuleController(Node):
         Level: the worst of the events since the last heartbeat (OK if none), with the last of
         them as message; values: the last command, its step, the episode, the controller.
         """
+        if self.pub_announce is None:
+            return  # released (cleanup, shutdown): a timer event still queued
         level, text = self._last_level, self._last_text or "running"
         self._last_level, self._last_text = DiagnosticStatus.OK, ""
         k = self._last_k_ns
@@ -439,7 +599,12 @@ class ModuleController(Node):
         self.pub_diag.publish(arr)
 
     def run_process(self, stop: list) -> int:
-        """Take states and references until a signal, then leave the arm; return exit code 0."""
+        """
+        Start (``autostart``), take states and references until a signal; return exit code 0.
+
+        At a signal the node shuts down: it leaves the arm (:meth:`on_shutdown`).
+        """
+        self.start()
         executor = rc.events_executor()
         executor.add_node(self)
         # spin_once in a loop, not spin(): rclpy 7.1.6's EventsExecutor.spin() delivers no
@@ -450,8 +615,12 @@ class ModuleController(Node):
         executor.shutdown(timeout_sec=1.0)
         if stop:
             self.get_logger().info(f"{stop[0]}: module {self.module} leaves the arm")
-            self.leave()
+            self.trigger_shutdown()
         return rc.EXIT_OK
+
+
+#: a held torque counts for a new episode this many steps after the state that carried it
+HELD_FOR_STEPS = 1000
 
 
 def main(args=None) -> int:

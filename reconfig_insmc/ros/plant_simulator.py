@@ -158,7 +158,12 @@ class PlantSimulator(Node):
         #: callback on each state
         self.local_state_subs: list = []
         self.stop: list = []  # a signal's name once SIGINT or SIGTERM arrived
-        self.modules = ModuleSet(self.get_logger())
+        #: ``on_pause(t)`` at a scheduled pause, after the runner's cue: where the module
+        #: nodes share this process (arm_host), it moves them through their transitions
+        self.on_pause: Callable[[float], bool] = lambda t: False
+        self.pauses_done: list[dict] = []  # per re-assembly: its wall time, and in parts
+        self.k_now = 0  # the step the run is at (for the time of events between steps)
+        self.modules = ModuleSet(self.get_logger(), self.refuse_module)
         self.create_subscription(
             DiagnosticStatus, interfaces.MODULES, self.modules.on_announce, rc.RECORDER_LATCHED_QOS
         )
@@ -233,6 +238,22 @@ class PlantSimulator(Node):
         self.cmd_wall = [0.0] * len(names)  # perf_counter time cmd_u was taken (s)
         self._drain = 4 * len(names) + 4  # callbacks taken per missed deadline
         self.taken_directly = 0  # by spin_until(direct=True): their events are still queued
+
+    def refuse_module(self, name: str, version: str, instance: str) -> None:
+        """
+        Refuse a module node of another interface version: an event and a log line, at once.
+
+        Its announcement is not kept (:class:`ModuleSet`), so it is never part of the arm; a
+        run that needed it fails to start, naming the refusal.
+        """
+        h = self.layout.simulation.control_period
+        text = (
+            f"module {name} (instance {instance or '?'}) speaks interface version {version}; "
+            f"this simulator speaks version {interfaces.INTERFACE_VERSION}: refused"
+        )
+        self.get_logger().error(text)
+        self.episodes.events.append(PlantEvent(self.k_now * h, "module_refused", name, text))
+        self.episodes.flush()
 
     def on_recorder_matched(self, msg: DiagnosticStatus) -> None:
         """Take the recorder's list of the publishers each of its readers matched."""
@@ -354,9 +375,11 @@ class PlantSimulator(Node):
         names = self.names
         if not self.spin_until(lambda: all(n in self.modules.present() for n in names), deadline):
             missing = [n for n in names if n not in self.modules.present()]
+            refused = self.modules.refused
             raise StartupError(
                 f"modules not announced within {self.p['startup_timeout_s']:g} s: "
-                f"{', '.join(missing)} (is a module_controller running for each?)"
+                + ", ".join(f"{n} ({refused[n]})" if n in refused else n for n in missing)
+                + " (is a module_controller of this version running for each?)"
             )
         check_layout(self.modules.present(), self.layout)
         self.assemble(self.layout)
@@ -434,8 +457,13 @@ class PlantSimulator(Node):
             f"paused at t = {t:.4f} s ({reason}): waiting for the modules to form an arm"
         )
         print(f"paused {t:.6f}", flush=True)  # the runner's cue for a scheduled change
+        t0 = time.perf_counter()
         timeout = float(self.p["reconfigure_timeout_s"])
         settle = float(self.p["settle_s"])
+        # arm_host: its module nodes' transitions for the change, done when it returns, so
+        # the set of modules is final once their announcements are in: nothing to settle
+        if scheduled and self.on_pause(t):
+            settle = 0.0
         deadline = time.monotonic() + timeout
 
         def ready():
@@ -456,13 +484,16 @@ class PlantSimulator(Node):
                 f"({have or 'none'}) formed none of the known arms "
                 f"({', '.join(c.name for c in self.catalogue)})"
             )
+        t_formed = time.perf_counter()
         layout = match_arrangement(modules.present(), self.catalogue)
         old = list(self.names)
         modules.forget_absent_lost()
         try:
             self.assemble(layout)
             self.prepare()
+            t_plant = time.perf_counter()
             self.wait_for_matching(time.monotonic() + timeout, "reconfigure_timeout_s")
+            t_matched = time.perf_counter()
         except ReconfigurationError:
             raise
         except StartupError as exc:  # mid-run: end the run as a failed re-assembly, recorded whole
@@ -472,6 +503,21 @@ class PlantSimulator(Node):
             f"re-assembled as {self.cfg.name} ({', '.join(self.names)}; was {', '.join(old)}): "
             f"{reason}",
         )
+        t_end = time.perf_counter()
+        part = {
+            "t": t,
+            "wall_s": t_end - t0,
+            "arm_formed_s": t_formed - t0,  # the modules' announcements (and settle_s)
+            "plant_s": t_plant - t_formed,  # the new plant and its message layouts
+            "matched_s": t_matched - t_plant,  # every writer and reader matched
+            "episode_s": t_end - t_matched,  # the first chunks out and acknowledged
+        }
+        self.pauses_done.append(part)
+        self.get_logger().info(
+            f"re-assembled in {part['wall_s'] * 1e3:.0f} ms (arm formed "
+            f"{part['arm_formed_s'] * 1e3:.0f}, plant {part['plant_s'] * 1e3:.0f}, matched "
+            f"{part['matched_s'] * 1e3:.0f}, chunks acknowledged {part['episode_s'] * 1e3:.0f} ms)"
+        )
 
     def take_module(self, name: str) -> None:
         """
@@ -480,8 +526,23 @@ class PlantSimulator(Node):
         Its instance is the one running, and the recorder's match of its command topic is
         watched anew, for the writer of a node restarted later.
         """
-        self.modules.running[name] = self.modules.instance(name)
+        self.modules.take(name)
         self.recorder_matching.watch(self.command_topic(name))
+
+    def hold_state(self, i: int, u: float) -> None:
+        """
+        Send module i's states with the torque held in its place, ``effort = [u]`` (N m).
+
+        From the next step until it rejoins (:meth:`release_state`) or the episode ends: a
+        node that starts or is activated again can start its law from that torque (a bumpless
+        start). It is the torque the plant applies: ``u`` within the motor's limit.
+        """
+        lim = self.core.plant.limit[i]
+        self._state_layouts[i] = HeldState(self.names[i], min(max(u, -lim), lim))
+
+    def release_state(self, i: int) -> None:
+        """Send module i's states without a held torque again (it rejoined)."""
+        self._state_layouts[i] = self._plain_layouts[i]
 
     def begin_episode(self, k: int, why: str) -> None:
         """Start an episode at step k with the arm just assembled and prepared."""
@@ -516,8 +577,9 @@ class PlantSimulator(Node):
     # ------------------------------------------------------------------ publishing
     def status(self, state: str, values: dict | None = None) -> None:
         """Publish the run's state on the latched ``/run_status``."""
+        level = {"failed": DiagnosticStatus.ERROR, "degraded": DiagnosticStatus.WARN}
         s = DiagnosticStatus(
-            level=DiagnosticStatus.OK if state != "failed" else DiagnosticStatus.ERROR,
+            level=level.get(state, DiagnosticStatus.OK),
             name=NODE_NAME,
             hardware_id=self.p.get("config", ""),
             message=state,
@@ -635,8 +697,13 @@ class PlantSimulator(Node):
         return DiagnosticStatus.OK, "running", values
 
     def publish_event(self, ev: PlantEvent) -> None:
-        """Publish one event of the run on ``/diagnostics``."""
-        self.outputs.publish_event(ev, self.core.period_ns, self.core.h)
+        """Publish one event of the run on ``/diagnostics`` (before the first plant: too)."""
+        core = getattr(self, "core", None)
+        if core is not None:
+            self.outputs.publish_event(ev, core.period_ns, core.h)
+        else:
+            h = self.layout.simulation.control_period
+            self.outputs.publish_event(ev, int(round(h * 1e9)), h)
 
     # ------------------------------------------------------------------ the run
     def prepare(self) -> None:
@@ -646,9 +713,10 @@ class PlantSimulator(Node):
         self.ahead = ReferenceAhead(self.core)
         self.episodes.add_plant(self.core.plant.events)
         self._clock = cdr.clock_layout()
-        self._state_layouts = [
+        self._plain_layouts = [
             cdr.joint_state_layout([n, n + "_motor"], 2, 2, 0) for n in self.names
         ]
+        self._state_layouts = list(self._plain_layouts)
         self._state_topics = [interfaces.module_topics(n)["state"] for n in self.names]
         self._ref_topics = [interfaces.module_topics(n)["reference"] for n in self.names]
         h = self.cfg.simulation.control_period
@@ -688,6 +756,8 @@ class PlantSimulator(Node):
         result["steps_done"] = k
         result["wall_time_s"] = time.perf_counter() - t0
         result["pause_wall_time_s"] = paused
+        if self.pauses_done:  # JSON in /run_status: each re-assembly's pause and its parts (s)
+            result["pauses"] = json.dumps(self.pauses_done)
         # realtime: neither the lead-in before an episode's first tick nor the wait for the
         # last commands after its last step is stepping
         stepping = result["wall_time_s"] - paused - result.get("off_schedule_wall_time_s", 0.0)
@@ -696,6 +766,7 @@ class PlantSimulator(Node):
 
     def progress(self, k: int, steps: int, last: list) -> None:
         """Print a progress line for the runner, at most every 0.1 s."""
+        self.k_now = k
         if self.p["progress"] and time.monotonic() - last[0] > 0.1:
             last[0] = time.monotonic()
             print(f"progress {k * self.core.h:.3f} {steps * self.core.h:.3f}", flush=True)
@@ -765,7 +836,9 @@ class PlantSimulator(Node):
         )
         values["controllers"] = json.dumps(self.controllers)
         values["lost_modules"] = ",".join(sorted(self.modules.lost))
-        self.status("finished" if not result.get("aborted") else "failed", values)
+        lost = self.episodes.lost_intervals()
+        values["lost"] = json.dumps(lost)
+        self.status(final_state(result, lost), values)
 
     # ------------------------------------------------------------------ the process
     def run_process(self, stop: list, executor=None) -> int:
@@ -812,6 +885,15 @@ class PlantSimulator(Node):
                 file=sys.stderr,
             )
             code = rc.EXIT_FAILED
+        elif final_state(result, self.episodes.lost_intervals()) == "degraded":
+            for g in self.episodes.lost_intervals():
+                if _open(g):
+                    print(
+                        f"{NODE_NAME}: warning: degraded: module {g['module']} lost at "
+                        f"t = {g['t_lost']:.4f} s and not rejoined",
+                        file=sys.stderr,
+                    )
+            code = rc.EXIT_DEGRADED
         self.flush_publishers(timeout_s=10.0)  # every message acknowledged before we exit
         return code
 
@@ -826,6 +908,36 @@ class PlantSimulator(Node):
         if self.ex is not None and not self.shares_executor:
             self.ex.shutdown(timeout_sec=1.0)
         return code
+
+
+class HeldState:
+    """The layout of a module's state while the simulator holds its torque: effort = [u]."""
+
+    def __init__(self, name: str, u: float):
+        self.layout = cdr.joint_state_layout([name, name + "_motor"], 2, 2, 1)
+        self.u = float(u)
+
+    def pack(self, k_ns: int, q: float, theta_m: float, dq: float, dtheta_m: float) -> bytes:
+        """Return the state's bytes, its effort the held torque (N m, motor side)."""
+        return self.layout.pack(k_ns, q, theta_m, dq, dtheta_m, self.u)
+
+
+def final_state(result: dict, lost: list[dict]) -> str:
+    """
+    Return the run's last ``/run_status``: ``failed``, ``degraded`` or ``finished``.
+
+    ``failed``: the run stopped early (``result["aborted"]``); ``degraded``: it ran every step,
+    but a module lost on the way never rejoined, and no re-assembly took it off the arm
+    (``lost``: :meth:`Episodes.lost_intervals`).
+    """
+    if result.get("aborted"):
+        return "failed"
+    return "degraded" if any(_open(g) for g in lost) else "finished"
+
+
+def _open(loss: dict) -> bool:
+    """Tell whether a loss of :meth:`Episodes.lost_intervals` lasted to the end of the run."""
+    return loss["t_rejoined"] is None and loss.get("t_left") is None
 
 
 def main(args=None) -> int:

@@ -98,9 +98,18 @@ class ModuleSet:
     ``lost`` maps a module that stopped answering to the node instance that did.
     """
 
-    def __init__(self, log):
+    def __init__(self, log, refuse=None):
         self.log = log
+        #: ``refuse(name, version, instance)``: called once per node instance whose
+        #: announcement carries another interface version than this simulator's
+        self.refuse = refuse or (lambda name, version, instance: None)
+        #: module -> why its last node was refused (for the start-up error)
+        self.refused: dict[str, str] = {}
+        self._refused_instances: set = set()
         self.announced: dict[str, dict] = {}
+        #: grows whenever a module's node instance or announced state changes: a stepper
+        #: compares it once a step, and looks for replaced nodes only when it grew
+        self.activity = 0
         self.serial = 0
         self.last_change = time.monotonic()
         self.lost: dict[str, str] = {}
@@ -109,6 +118,7 @@ class ModuleSet:
         #: and at a rejoin): a node restarted before its old one was found lost announces
         #: itself first, and the lost instance is still the old one
         self.running: dict[str, str] = {}
+        self.running_writer: dict[str, str] = {}  # module -> the command writer it announced
 
     def on_announce(self, msg) -> None:
         """Take one ``diagnostic_msgs/DiagnosticStatus`` announcement."""
@@ -118,8 +128,25 @@ class ModuleSet:
             if not kv.key.startswith(interfaces.PARAM_PREFIX)
         }
         new = {"type": msg.hardware_id, "state": msg.message, **values}
+        version = values.get(interfaces.INTERFACE_VERSION_KEY)
+        if version != str(interfaces.INTERFACE_VERSION):
+            # another version's module: never part of the arm (its announcement is not kept)
+            instance = values.get("instance", "")
+            version = version or "none (versions 1 and 2 announced none)"
+            self.refused[msg.name] = f"refused: interface version {version}, not " + str(
+                interfaces.INTERFACE_VERSION
+            )
+            if (msg.name, instance) not in self._refused_instances:
+                self._refused_instances.add((msg.name, instance))
+                self.refuse(msg.name, version, instance)
+            return
+        self.refused.pop(msg.name, None)
         old = self.announced.get(msg.name)
         self.announced[msg.name] = new
+        if old is not None and (
+            old.get("instance") != new.get("instance") or old["state"] != new["state"]
+        ):
+            self.activity += 1  # the steppers look for replaced nodes (Stepper.replaced)
         if (
             msg.name in self.lost
             and new["state"] != interfaces.LEAVING
@@ -144,6 +171,42 @@ class ModuleSet:
     def answering(self, name: str) -> str:
         """Return the node instance the arm takes module ``name``'s commands from."""
         return self.running.get(name) or self.instance(name)
+
+    def replaced(self, names) -> list[str]:
+        """
+        Return the modules of ``names`` that are not lost and whose node was replaced.
+
+        A node restarted for a module announces itself with another instance; if the arm has
+        not found the old one lost yet (its wait for a command has not timed out), the arm
+        still takes the module's commands as the old node's: they may come from the new one.
+        """
+        return [
+            n
+            for n in names
+            if n not in self.lost
+            and n in self.running
+            and n in self.announced
+            and self.announced[n]["state"] != interfaces.LEAVING
+            and (self.instance(n) != self.running[n] or self.inactive(n))
+        ]
+
+    def inactive(self, name: str) -> bool:
+        """Tell whether module ``name``'s node announced itself deactivated (``inactive``)."""
+        return self.announced.get(name, {}).get("state") == interfaces.INACTIVE
+
+    def take(self, name: str) -> None:
+        """Note that the arm takes module ``name``'s commands from its node as announced now."""
+        self.running[name] = self.instance(name)
+        self.running_writer[name] = self.announced.get(name, {}).get("writer", "")
+
+    def same_writer(self, name: str) -> bool:
+        """
+        Tell whether module ``name``'s node announces the command writer the arm took.
+
+        A node activated again keeps its writer: a reader that had matched it still has it.
+        """
+        w = self.announced.get(name, {}).get("writer", "")
+        return bool(w) and w == self.running_writer.get(name)
 
     def restarted(self, name: str) -> bool:
         """Tell whether the lost module ``name`` is now announced by another node instance."""

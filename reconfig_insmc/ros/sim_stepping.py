@@ -31,9 +31,48 @@ class Stepper:
 
     def __init__(self, sim):
         self.sim = sim
+        self._activity = 0  # ModuleSet.activity when replaced() last looked
+
+    def replaced(self, t: float) -> list[int]:
+        """
+        Lose at once each module whose node was replaced by a restarted one; return their slots.
+
+        A node restarted for a module whose old node has not been found lost yet (its commands
+        stopped less than ``step_timeout_s`` ago) announces itself with a new instance. Its
+        commands, which may arrive before the old one is found lost, would be taken as the old
+        node's, with no rejoin check: so the old one is lost now (the timeout policy holds the
+        module's torque), and the new one rejoins through :meth:`rejoin_check`. Looks only
+        when an announcement changed since the last look (one comparison a step).
+        """
+        sim = self.sim
+        mods = sim.modules
+        if mods.activity == self._activity:
+            return []
+        self._activity = mods.activity
+        out = []
+        for name in mods.replaced(sim.names):
+            i = sim.names.index(name)
+            if mods.inactive(name) and mods.instance(name) == mods.answering(name):
+                why = f"its node (instance {mods.instance(name)}) was deactivated"
+            else:
+                why = (
+                    f"its node (instance {mods.answering(name)}) was replaced by a restarted "
+                    f"one (instance {mods.instance(name)})"
+                )
+            self.lose(i, t, why)
+            out.append(i)
+        return out
+
+    #: the torques the plant applied at the last step, per slot (each mode keeps it)
+    applied: list | None = None
 
     def lose(self, i: int, t: float, why: str) -> None:
-        """Mark module i lost at t: its motor gets the timeout policy's torque."""
+        """
+        Mark module i lost at t: its motor gets the timeout policy's torque.
+
+        ``hold``: the torque the plant applied at the last step (:attr:`applied`; before the
+        first step, the last command); its states carry it (:meth:`PlantSimulator.hold_state`).
+        """
         sim = self.sim
         name = sim.names[i]
         policy = sim.p["timeout_policy"]
@@ -42,7 +81,10 @@ class Stepper:
             why = f"{why}: {failure}"
         sim.modules.lost[name] = sim.modules.answering(name)
         sim.lost_stamp[name] = sim.cmd_stamp[i]
-        sim.held_u[name] = 0.0 if policy == "brake" else sim.cmd_u[i]
+        last = self.applied[i] if self.applied is not None else sim.cmd_u[i]
+        sim.held_u[name] = 0.0 if policy == "brake" else last
+        if hasattr(sim, "hold_state"):
+            sim.hold_state(i, sim.held_u[name])
         sim.modules.uncounted.add(sim.command_topic(name))
         sim.episodes.events.append(
             PlantEvent(t, "module_lost", name, f"{why}; policy {policy} until it answers again")
@@ -65,6 +107,8 @@ class Stepper:
         A restarted node rejoins only once its command writer has matched us and the
         recorders and the recorder says its reader matched that writer
         (:meth:`recorder_matched`): else its first commands would be applied, not recorded.
+        A node deactivated rejoins only once it has announced itself active again (as a new
+        instance): its first commands after that can arrive before its announcement.
 
         Unless its reference started again at this step or starts at the next (a restarted
         node awaited in lockstep, :meth:`Lockstep.await_restarted`), its reference starts
@@ -74,6 +118,8 @@ class Stepper:
         sim = self.sim
         name = sim.names[i]
         s = sim.cmd_stamp[i]
+        if sim.modules.inactive(name):
+            return False  # deactivated: it rejoins once it announces itself active again
         restarted = sim.modules.restarted(name)
         if restarted and not (self.command_matched(name) and self.recorder_matched(name)):
             return False  # its command writer and the recorder's reader have not matched yet
@@ -81,6 +127,8 @@ class Stepper:
         if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
             del sim.modules.lost[name]
             sim.take_module(name)
+            if hasattr(sim, "release_state"):
+                sim.release_state(i)
             j = k_ns // sim.core.period_ns - sim.episodes.k0
             if sim.chunks.first.get(i, -1) < j:
                 sim.restart_reference(i, j + 1)
@@ -109,11 +157,14 @@ class Stepper:
 
         Its count rose above its lowest since the arm began to take the module's commands from
         the node now lost (or no recorder is expected): a reader gets nothing published before
-        it matched the writer, so a restarted node's commands count from then on.
+        it matched the writer, so a restarted node's commands count from then on. A node
+        activated again that announces the writer the arm took has it matched already.
         """
         sim = self.sim
-        return int(sim.p["expected_recorders"]) == 0 or sim.recorder_matching.matched_anew(
-            sim.command_topic(name)
+        return (
+            int(sim.p["expected_recorders"]) == 0
+            or sim.recorder_matching.matched_anew(sim.command_topic(name))
+            or sim.modules.same_writer(name)
         )
 
     def restart_matched(self, name: str) -> bool:
@@ -192,6 +243,48 @@ class Lockstep(Stepper):
                 "(startup_timeout_s): the arm runs on without them"
             )
 
+    def _wait_step(self, awaited: list, k_ns: int, wait_s: float, t: float, slices: bool):
+        """
+        Wait up to ``wait_s`` for the commands stamped ``k_ns`` of the modules ``awaited``.
+
+        A change of the announcements ends the wait early, to lose at once a module whose node
+        was replaced (:meth:`Stepper.replaced`); the others are then waited for until the
+        same deadline. ``slices``: a long wait, in slices (a signal still stops the run).
+        Return the slots of the modules lost as replaced.
+        """
+        sim = self.sim
+        stamps, mods = sim.cmd_stamp, sim.modules
+        end = time.monotonic() + wait_s
+        gone: list = []
+        while True:
+            # a module whose node announced it is leaving is not waited for (nor lost): the
+            # arm pauses after this step to be re-assembled without it (pause_due)
+            present = mods.present()
+            want = [i for i in awaited if i not in gone and sim.names[i] in present]
+            if len(want) == len(stamps):
+
+                def done():
+                    return all(s == k_ns for s in stamps) or mods.activity != self._activity
+
+            else:
+
+                def done():
+                    return (
+                        all(stamps[i] == k_ns for i in want) or mods.activity != self._activity
+                    )
+
+            if slices:
+                self._spin_in_slices(done, end - time.monotonic(), step=True)
+            else:
+                sim.spin_until(done, end, step=True)
+            gone += self.replaced(t)
+            present = mods.present()
+            if (
+                all(stamps[i] == k_ns for i in want if i not in gone and sim.names[i] in present)
+                or time.monotonic() >= end
+            ):
+                return gone
+
     def _spin_in_slices(self, done, timeout_s: float, step: bool = False) -> bool:
         """Spin until ``done()`` or ``timeout_s``, in slices so a signal still stops the run."""
         end = time.monotonic() + timeout_s
@@ -214,7 +307,7 @@ class Lockstep(Stepper):
         policy = sim.p["timeout_policy"]
         brake = policy == "brake"
         names = sim.names
-        last_u = [self.last_u.get(nm, 0.0) for nm in names]
+        last_u = self.applied = [self.last_u.get(nm, 0.0) for nm in names]
         last = [0.0]
         stamps = sim.cmd_stamp
         lost = sim.modules.lost
@@ -230,6 +323,7 @@ class Lockstep(Stepper):
         while k < steps:
             k_ns = k * period_ns
             t = k * core.h
+            self.replaced(t)
             if lost:
                 self.await_restarted(k)
             present = sim.modules.present()
@@ -246,21 +340,14 @@ class Lockstep(Stepper):
                 # reliable reader that matched a long-running writer got its first samples
                 # 1-12 s late here (Fast DDS), so it gets startup_timeout_s
                 wait_s = float(sim.p["startup_timeout_s"])
-                self._spin_in_slices(
-                    lambda: all(stamps[i] == k_ns for i in awaited), wait_s, step=True
-                )
-            elif len(awaited) == n:
-                sim.spin_until(
-                    lambda: all(s == k_ns for s in stamps), time.monotonic() + timeout, step=True
-                )
-            else:
-                sim.spin_until(
-                    lambda: all(stamps[i] == k_ns for i in awaited),
-                    time.monotonic() + timeout,
-                    step=True,
-                )
+            # replaced while this step waited: its command may be the new node's, which is
+            # awaited from the next step on (await_restarted), like any restarted node's
+            gone = self._wait_step(awaited, k_ns, wait_s, t, slices=bool(rejoining))
             got = [s == k_ns for s in stamps]
-            late = [i for i in awaited if not got[i]]
+            present = sim.modules.present()
+            late = [
+                i for i in awaited if not got[i] and i not in gone and names[i] in present
+            ]
             for i in rejoining:
                 del self.rejoin_at[names[i]]
                 if not got[i]:
@@ -287,10 +374,10 @@ class Lockstep(Stepper):
                         # restarted node awaited at a later step rejoins there, not before: its
                         # earlier commands come from a controller that has not started again,
                         # and may have gone out before the recorder matched its writer
-                        ahead = self.rejoin_at.get(names[i], k) > k
+                        ahead = self.rejoin_at.get(names[i], k) > k or i in gone
                         got[i] = i not in late and not ahead and self.rejoin_check(i, k_ns, t)
             u = [sim.cmd_u[i] if got[i] else (0.0 if brake else last_u[i]) for i in range(n)]
-            last_u = u
+            last_u = self.applied = u
             try:
                 row = core.apply(k - k0, u, meas)
             except SimulationAborted as exc:
@@ -397,6 +484,7 @@ class Realtime(Stepper):
         lost = sim.modules.lost
         last = [0.0]
         u = [0.0] * n
+        self.applied = None  # until this episode's first step: the last command
         names = sim.names
         last_cmd_wall = [time.perf_counter()] * n
         seen = list(sim.cmd_stamp)
@@ -480,6 +568,7 @@ class Realtime(Stepper):
             sim.taken_directly = 0
             if shared and sim.publish_clock(k_ns):  # after the commands: the modules' clock
                 owed += n  # callbacks, queued after their states, would run before them
+            self.replaced(k * h)  # a restarted node's commands rejoin through the check
             for i in range(n):
                 late = shared and stamps[i] == k_ns and sim.cmd_wall[i] > deadline
                 if stamps[i] != k_ns or late:  # step k integrates with an older command
@@ -497,6 +586,7 @@ class Realtime(Stepper):
                     u[i] = sim.cmd_prev_u[i] if late else sim.cmd_u[i]
             try:
                 row = core.apply(k - k0, list(u), meas)
+                self.applied = u
             except SimulationAborted as exc:
                 while later:
                     later.popleft()()

@@ -27,8 +27,9 @@ parameters.
 A recorded step without a command of a module (the module was lost or refused the step) must stay
 without an answer in the replay too; an answer there is a divergence.
 
-Only recordings of the current interface version (``core.interfaces.INTERFACE_VERSION``, in the
-run description) are verified; an older one is refused with one line (exit 2).
+Only recordings of interface version 2 or the current one (``core.interfaces.INTERFACE_VERSION``,
+in the run description; ``VERIFIABLE_VERSIONS``) are verified; an older one is refused with one
+line (exit 2).
 
 Exit codes: 0 every command equal, 1 a divergence (or a module that does not answer, or a node
 that fails), 2 bad input (no such file, not a run recording, no module announcements).

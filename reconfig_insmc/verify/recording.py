@@ -35,6 +35,11 @@ from reconfig_insmc.core.interfaces import (
 from reconfig_insmc.core.interfaces import MODULES as MODULES_TOPIC
 
 
+#: the interface versions whose recordings a replay can check: 3 changed the announcements
+#: and the held module's state, not the steps a replay feeds the module nodes
+VERIFIABLE_VERSIONS = (2, INTERFACE_VERSION)
+
+
 class VerifyInputError(ValueError):
     """The file cannot be verified (bad input, exit 2); the message says why."""
 
@@ -94,10 +99,11 @@ def load_recording(path) -> Recording:
         ) from None
 
     version = interface_version(meta)
-    if version != INTERFACE_VERSION:
+    if version not in VERIFIABLE_VERSIONS:
         raise VerifyInputError(
             f"{file}: recorded with interface version {version}; replay --verify checks "
-            f"version {INTERFACE_VERSION} recordings only (info and plot read it)"
+            f"version {' and '.join(map(str, VERIFIABLE_VERSIONS))} recordings only (info and "
+            "plot read it)"
         )
     state: Dict[str, Dict[int, bytes]] = {}
     reference: Dict[str, List[tuple]] = {}
