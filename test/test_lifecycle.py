@@ -29,7 +29,7 @@ from test_ros_system import (  # noqa: E402
     read,
     wait_until,
 )
-from reconfig_insmc.bag.mcap_io import read_messages  # noqa: E402
+from reconfig_insmc.bag import read_messages  # noqa: E402
 from reconfig_insmc.core import interfaces  # noqa: E402
 
 pytestmark = pytest.mark.ros
