@@ -17,12 +17,11 @@ say so in CHANGELOG.rst.
 
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 import pytest
 
 from reconfig_insmc.core.config import load_arm_config
+from reconfig_insmc.core.metrics import fingerprint
 from reconfig_insmc.core.simulation import clear_shared_tracks, simulate
 
 DURATION_S = 1.0
@@ -31,11 +30,6 @@ FINGERPRINTS = {
     ("c6", "smc"): "843e686fd3b221885921df14ec241bdaaf02d80e7114caf3be5f03cd391e10e0",
     ("a", "insmc"): "f402fbc1242c69dccdfd194a5e0380cc25dd79da871b2ad1c7888ea2e20c1872",
 }
-
-
-def fingerprint(u: np.ndarray) -> str:
-    """Return the sha256 of a command series: little-endian float64, row by row."""
-    return hashlib.sha256(np.ascontiguousarray(u, dtype="<f8").tobytes()).hexdigest()
 
 
 @pytest.mark.parametrize("config,controller", sorted(FINGERPRINTS))
@@ -49,7 +43,10 @@ def test_a_short_run_has_its_stored_fingerprint(config, controller):
 
 def test_the_fingerprint_sees_one_bit():
     """The hash tells apart two series that differ in the last bit of one entry."""
+    import hashlib
+
     u = np.linspace(-1.0, 1.0, 200).reshape(100, 2)
+    assert fingerprint(u) == hashlib.sha256(u.astype("<f8").tobytes()).hexdigest()
     v = u.copy()
     v[37, 1] = np.nextafter(v[37, 1], np.inf)
     assert fingerprint(u) == fingerprint(u.copy()) and fingerprint(u) != fingerprint(v)

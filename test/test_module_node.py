@@ -48,7 +48,8 @@ def _node():
     )
     node.pub_command = types.SimpleNamespace(publish=node.sent.append)
     node.warn = lambda text, level=None: node.warnings.append(text)
-    for name in ("on_state", "on_reference", "compute", "new_episode", "law_failed"):
+    for name in ("on_state", "on_reference", "compute", "new_episode", "law_failed", "_held_at",
+                 "_period_ns"):
         setattr(node, name, getattr(ModuleController, name).__get__(node))
     node.get_logger = lambda: types.SimpleNamespace(info=lambda *_: None)
     return node

@@ -16,6 +16,8 @@ Definitions (docs/outputs.md):
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from reconfig_insmc.core import linalg
@@ -99,3 +101,13 @@ def compute_metrics(
         "end_effector": ee,
         "events": events,
     }
+
+
+def fingerprint(series: np.ndarray) -> str:
+    """
+    Return the fingerprint of a time series: the sha256 of its little-endian float64 bytes.
+
+    Row by row, as a run records it (``u``, the applied torques, for test/test_fingerprint.py
+    and docs/results.md): two series that differ in one bit of one entry differ here.
+    """
+    return hashlib.sha256(np.ascontiguousarray(series, dtype="<f8").tobytes()).hexdigest()
