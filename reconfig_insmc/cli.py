@@ -267,8 +267,16 @@ def cmd_smc_sweep(args) -> int:
     return 0
 
 
+def _study_executor(args) -> dict:
+    """``--jobs`` / ``--scheduler`` as keyword arguments of a study; one of them at most."""
+    if args.scheduler and args.jobs is not None:
+        raise UserError("--jobs and --scheduler: give one of them (the cluster has its workers)")
+    return {"jobs": args.jobs, "scheduler": args.scheduler}
+
+
 def cmd_montecarlo(args) -> int:
     from reconfig_insmc.analysis import montecarlo as mc
+    from reconfig_insmc.analysis import studies
 
     cfg = _load(args.config)
     duration = _duration(args, cfg)
@@ -279,14 +287,66 @@ def cmd_montecarlo(args) -> int:
             args.samples,
             spread=args.spread,
             seed=args.seed,
-            jobs=args.jobs,
             duration=duration,
-            progress=mc.tty_progress(f"montecarlo {cfg.name}"),
+            progress=studies.progress_bar(f"montecarlo {cfg.name}"),
+            out=out,
+            resume=args.resume,
+            **_study_executor(args),
         )
-    except mc.MonteCarloError as exc:
+    except studies.StudyError as exc:
         raise UserError(str(exc)) from None
     paths = mc.write_outputs(out, result)
     print(mc.format_summary(result))
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from reconfig_insmc.analysis import studies, sweep
+
+    cfgs = [_load(c) for c in args.configs]
+    for cfg in cfgs:
+        _duration(args, cfg)
+    try:
+        study = sweep.SweepSpec.from_arguments(
+            cfgs, law=args.law, gain=args.gain, scale=args.scale, grid=args.grid,
+            others=args.others or (), samples=args.samples, spread=args.spread,
+            seed=args.seed, duration=args.duration,
+        )
+        out = _writable_dir(args.out)
+        result = sweep.run_sweep(
+            study, out=out, resume=args.resume,
+            progress=studies.progress_bar("sweep"), **_study_executor(args),
+        )
+    except studies.StudyError as exc:
+        raise UserError(str(exc)) from None
+    paths = sweep.write_outputs(out, result)
+    print(sweep.format_summary(result))
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from reconfig_insmc.analysis import leaderboard, studies
+
+    cfgs = [_load(c) for c in args.configs]
+    for cfg in cfgs:
+        _duration(args, cfg)
+    try:
+        study = leaderboard.CompareSpec.from_arguments(
+            cfgs, laws=args.laws, reference=args.reference, samples=args.samples,
+            spread=args.spread, seed=args.seed, duration=args.duration,
+            failure_threshold_m=args.failure_threshold_mm * 1e-3,
+        )
+        out = _writable_dir(args.out)
+        result = leaderboard.run_compare(
+            study, out=out, resume=args.resume,
+            progress=studies.progress_bar("compare"), **_study_executor(args),
+        )
+    except studies.StudyError as exc:
+        raise UserError(str(exc)) from None
+    paths = leaderboard.write_outputs(out, result)
+    print(leaderboard.format_summary(result))
     print(f"wrote {', '.join(str(p) for p in paths)}")
     return 0
 
@@ -461,6 +521,36 @@ def cmd_replay(args) -> int:
         return 0
 
 
+def _study_arguments(p, samples: int) -> None:
+    """The arguments every study takes: draws, duration, executor, output, resume."""
+    p.add_argument("--samples", type=_whole_number(1), default=samples,
+                   help=f"drawn plants (default {samples})")
+    p.add_argument(
+        "--spread",
+        type=_spread,
+        default=0.2,
+        help="relative half-width F of the uniform draws, 0 <= F < 1 (default 0.2)",
+    )
+    p.add_argument("--seed", type=_whole_number(0), default=0)
+    p.add_argument(
+        "--jobs", type=_whole_number(1), default=None,
+        help="local processes (default: the cores; 1: in this process)",
+    )
+    p.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS",
+        help="run on a dask.distributed cluster: its scheduler's address (tcp://HOST:8786), "
+        "or local:N to start N workers here (needs the [distributed] extra)",
+    )
+    p.add_argument(
+        "--duration", type=_positive_float, default=None, help="seconds (default: the config's)"
+    )
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--resume", action="store_true",
+        help="finish the interrupted study in --out: run only the runs its runs.csv lacks",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="reconfig-insmc", description=__doc__.strip().splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -564,22 +654,45 @@ def build_parser() -> argparse.ArgumentParser:
         help="SMC and INSMC on plants drawn around the catalogue's true values (in-process)",
     )
     mc.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
-    mc.add_argument("--samples", type=_whole_number(1), default=100, help="drawn plants")
-    mc.add_argument(
-        "--spread",
-        type=_spread,
-        default=0.2,
-        help="relative half-width F of the uniform draws, 0 <= F < 1 (default 0.2)",
-    )
-    mc.add_argument("--seed", type=_whole_number(0), default=0)
-    mc.add_argument(
-        "--jobs", type=_whole_number(1), default=None, help="processes (default: the cores)"
-    )
-    mc.add_argument(
-        "--duration", type=_positive_float, default=None, help="seconds (default: the config's)"
-    )
-    mc.add_argument("--out", required=True, help="output directory")
+    _study_arguments(mc, samples=100)
     mc.set_defaults(func=cmd_montecarlo)
+    swp = sub.add_parser(
+        "sweep",
+        help="one law's gain over a grid on drawn plants: tracking against chattering and "
+        "wall force, with the non-dominated front",
+    )
+    swp.add_argument("--configs", nargs="+", default=["a"], metavar="CONFIG",
+                     help="arm descriptions (default: a)")
+    swp.add_argument("--law", required=True, help="the law whose gain is swept")
+    g = swp.add_mutually_exclusive_group(required=True)
+    g.add_argument("--gain", metavar="NAME",
+                   help="set this gain to each grid value on every module (e.g. gain_nm)")
+    g.add_argument("--scale", nargs="+", metavar="NAME",
+                   help="multiply these gains of every module by each grid value (a common "
+                   "scale of the catalogue's values)")
+    swp.add_argument("--grid", nargs="+", type=float, required=True, metavar="V",
+                     help="the grid: gain values, or factors with --scale")
+    swp.add_argument("--others", nargs="+", metavar="LAW",
+                     help="other laws run at their catalogue gains, for comparison")
+    _study_arguments(swp, samples=30)
+    swp.set_defaults(func=cmd_sweep)
+    cmp_ = sub.add_parser(
+        "compare",
+        help="the leaderboard: laws x configurations x drawn plants (and the nominal one), "
+        "with confidence intervals",
+    )
+    cmp_.add_argument("--configs", nargs="+", default=["a", "b"], metavar="CONFIG",
+                      help="arm descriptions (default: a b)")
+    cmp_.add_argument("--laws", nargs="+", default=None, metavar="LAW",
+                      help="the laws (default: every registered law)")
+    cmp_.add_argument("--reference", default=None, metavar="LAW",
+                      help="the law the others are paired against (default: smc, or the first)")
+    cmp_.add_argument("--failure-threshold-mm", type=_positive_float, default=0.15,
+                      metavar="MM",
+                      help="a run fails when it aborts or its end-effector RMS error is above "
+                      "this (mm, default 0.15)")
+    _study_arguments(cmp_, samples=100)
+    cmp_.set_defaults(func=cmd_compare)
     v = sub.add_parser("validate", help="check an arm description")
     v.add_argument("--config", required=True)
     v.set_defaults(func=cmd_validate)

@@ -50,6 +50,7 @@ def _montecarlo(out: Path, *args) -> subprocess.CompletedProcess:
 
 def _rows(path: Path) -> list[dict]:
     with open(path, newline="") as fh:
+        assert fh.readline().startswith("# reconfig_insmc.study/1 {")  # the study's parameters
         return list(csv.DictReader(fh))
 
 

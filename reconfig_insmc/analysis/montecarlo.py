@@ -15,24 +15,19 @@ better; the same bytes for the same seed whatever ``jobs``) and ``fig5_montecarl
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
-import multiprocessing
-import os
-import signal
-import sys
-import time
 import warnings
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from reconfig_insmc.analysis import studies
 from reconfig_insmc.analysis.experiments import EXPERIMENT_CONTROLLERS, metrics_for
 from reconfig_insmc.core.config import ArmConfig, ModuleSpec
-from reconfig_insmc.core.simulation import simulate
+from reconfig_insmc.core.simulation import SERIES, simulate
 
 SUMMARY_FORMAT = "reconfig_insmc.montecarlo/1"
 DEFAULT_SPREAD = 0.2
@@ -67,8 +62,8 @@ DISTRIBUTION = (
 )
 
 
-class MonteCarloError(ValueError):
-    """Invalid Monte-Carlo settings, or no valid draw: the message says which."""
+#: invalid Monte-Carlo settings, or no valid draw: the studies' one error class
+MonteCarloError = studies.StudyError
 
 
 # --------------------------------------------------------------------------- drawing
@@ -169,11 +164,6 @@ def flatten_metrics(m: dict) -> dict:
     return out
 
 
-def _event_text(e: dict) -> str:
-    n = e.get("count", 1) or 1
-    return f"{e['kind']}({e['module']})@{e['t']:.4f}" + (f"x{n}" if n > 1 else "")
-
-
 def run_sample(task: tuple) -> dict:
     """
     Run one Monte-Carlo task ``(sample, controller, seed, cfg, duration, params)``; its row.
@@ -201,10 +191,6 @@ def run_sample(task: tuple) -> dict:
     return row
 
 
-def _worker_init() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the pool on Ctrl-C
-
-
 # --------------------------------------------------------------------------- the whole run
 def _cpu_time() -> float:
     """Return the CPU time (s) of this process and of its children that have ended."""
@@ -217,12 +203,25 @@ def _cpu_time() -> float:
     return t
 
 
-def default_jobs() -> int:
-    """Return the number of cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
+def check_draws(samples: int, spread: float, seed: int) -> None:
+    """Raise MonteCarloError for a number of samples, a spread or a seed out of range."""
+    if not (isinstance(samples, int) and samples >= 1):
+        raise MonteCarloError(f"samples must be a whole number >= 1, got {samples!r}")
+    if not (math.isfinite(spread) and 0.0 <= spread < 1.0):
+        raise MonteCarloError(f"spread must be >= 0 and < 1, got {spread!r}")
+    if not (isinstance(seed, int) and seed >= 0):
+        raise MonteCarloError(f"seed must be a whole number >= 0, got {seed!r}")
+
+
+def param_columns(cfgs) -> tuple[str, ...]:
+    """Return the drawn-parameter columns of the arms ``cfgs``: ``<module>.<parameter>``."""
+    return tuple(dict.fromkeys(f"{m.name}.{p}" for c in cfgs for m in c.modules
+                               for p in PARAMETERS))
+
+
+def metric_columns(cfgs) -> tuple[str, ...]:
+    """Return the metric columns of runs of the arms ``cfgs``, in first-seen order."""
+    return tuple(dict.fromkeys(k for c in cfgs for k in _template_names(c)))
 
 
 def run_montecarlo(
@@ -233,66 +232,70 @@ def run_montecarlo(
     jobs: int | None = None,
     duration: float | None = None,
     progress: Callable[[int, int, float], None] | None = None,
+    scheduler: str | None = None,
+    out: Path | None = None,
+    resume: bool = False,
 ) -> dict:
     """
-    Run SMC and INSMC on each of ``samples`` drawn plants.
+    Run SMC and INSMC on each of ``samples`` drawn plants, on the study engine.
 
-    Returns {"rows", "summary", "cfg", "wall_time_s", "cpu_time_s", "sim_s", "jobs"}; the rows
-    are sorted by sample and controller (``cpu_time_s``: this process and its finished workers).
-    ``progress(done, total, sim_s)`` is called after each run. ``jobs`` > 1 runs in a pool of
-    spawned processes; 1 runs here.
+    Returns {"rows", "records", "spec", "summary", "cfg", "wall_time_s", "cpu_time_s",
+    "sim_s", "jobs", "where"}; the rows are sorted by sample and controller (``cpu_time_s``:
+    this process and its finished workers). ``progress(done, total, sim_s)`` is called after
+    each run. ``jobs`` > 1 runs in a pool of spawned processes, 1 here; ``scheduler`` on a
+    dask cluster (:func:`studies.executor`). With ``out``, each run is appended to
+    ``out/runs.csv`` as it finishes; ``resume`` runs only those not there yet.
     """
-    if not (isinstance(samples, int) and samples >= 1):
-        raise MonteCarloError(f"samples must be a whole number >= 1, got {samples!r}")
-    if not (math.isfinite(spread) and 0.0 <= spread < 1.0):
-        raise MonteCarloError(f"spread must be >= 0 and < 1, got {spread!r}")
-    if not (isinstance(seed, int) and seed >= 0):
-        raise MonteCarloError(f"seed must be a whole number >= 0, got {seed!r}")
+    check_draws(samples, spread, seed)
     duration = cfg.simulation.duration if duration is None else float(duration)
-    jobs = default_jobs() if jobs is None else int(jobs)
+    jobs = studies.default_jobs() if jobs is None else int(jobs)
+    spec = studies.StudySpec(
+        params={
+            "study": "montecarlo",
+            "config": cfg.name,
+            "config_digest": studies.config_digest(cfg),
+            "samples": samples,
+            "spread": spread,
+            "seed": seed,
+            "duration_s": duration,
+            "controllers": list(EXPERIMENT_CONTROLLERS),
+        },
+        key_columns=("sample", "controller"),
+        param_columns=param_columns([cfg]),
+        metric_columns=metric_columns([cfg]),
+    )
     tasks = []
     for i in range(samples):
         s = sample_seed(seed, i)
         plant, params = draw_plant(cfg, s, spread)
-        tasks += [(i, c, s, plant, duration, params) for c in EXPERIMENT_CONTROLLERS]
-    jobs = max(1, min(jobs, len(tasks)))
-    rows, sim_s = [], 0.0
-    t0, cpu0 = time.perf_counter(), _cpu_time()
-    if progress is not None:
-        progress(0, len(tasks), 0.0)
-
-    def done(row: dict) -> None:
-        nonlocal sim_s
-        rows.append(row)
-        sim_s += row["sim_s"]
-        if progress is not None:
-            progress(len(rows), len(tasks), sim_s)
-
-    if jobs == 1:
-        for task in tasks:
-            done(run_sample(task))
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(jobs, initializer=_worker_init) as pool:
-            for row in pool.imap_unordered(run_sample, tasks, chunksize=1):
-                done(row)
-    wall, cpu = time.perf_counter() - t0, _cpu_time() - cpu0
-    order = {c: k for k, c in enumerate(EXPERIMENT_CONTROLLERS)}
-    rows.sort(key=lambda r: (r["sample"], order[r["controller"]]))
-    summary = summarize(cfg, rows, samples=samples, spread=spread, seed=seed, duration=duration)
+        tasks += [
+            studies.Task((i, c), (i, c, s, plant, duration, params))
+            for c in EXPERIMENT_CONTROLLERS
+        ]
+    cpu0 = _cpu_time()
+    res = studies.run_study(
+        spec, tasks, run_sample, jobs=jobs, scheduler=scheduler,
+        journal=None if out is None else Path(out) / "runs.csv", resume=resume,
+        progress=progress,
+    )
+    summary = summarize(cfg, res.rows, samples=samples, spread=spread, seed=seed,
+                        duration=duration)
     return {
-        "rows": rows,
+        "rows": res.rows,
+        "records": res.records,
+        "spec": spec,
         "summary": summary,
         "cfg": cfg,
-        "wall_time_s": wall,
-        "cpu_time_s": cpu,
-        "sim_s": sim_s,
-        "jobs": jobs,
+        "wall_time_s": res.wall_time_s,
+        "cpu_time_s": _cpu_time() - cpu0,
+        "sim_s": res.sim_s,
+        "jobs": res.jobs,
+        "where": res.where,
     }
 
 
 # --------------------------------------------------------------------------- outputs
-def _quantiles(values: list[float]) -> dict:
+def quantiles(values: list[float]) -> dict:
     a = np.asarray([v for v in values if math.isfinite(v)], dtype=float)
     if not len(a):
         return {"median": None, "p5": None, "p95": None}
@@ -315,18 +318,19 @@ def metric_names(rows: list[dict], cfg: ArmConfig | None = None) -> list[str]:
 
 
 def _template_names(cfg: ArmConfig) -> list[str]:
-    """Return the metric columns of two control steps of ``cfg`` (none if it cannot start)."""
+    """
+    Return the metric columns of a run of ``cfg``: those of the metrics of two steps of zeros.
+
+    The names depend on the arm only (its joints), not on the law or the plant's numbers.
+    """
     h = cfg.simulation.control_period
-    try:
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
-            warnings.simplefilter("ignore")
-            arrays, _, counters = simulate(cfg, "smc", 2 * h)
-            steps = counters["control_steps"]
-            if not steps:
-                return []
-            return list(flatten_metrics(metrics_for(cfg, "smc", arrays, [], steps * h)))
-    except Exception:  # a plant that cannot even start: the rows name the columns
-        return []
+    arrays = {
+        k: np.zeros((2,) + tuple(cfg.n if d == "n" else d for d in shape))
+        for k, shape in SERIES.items()
+    }
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        return list(flatten_metrics(metrics_for(cfg, "smc", arrays, [], 2 * h)))
 
 
 def summarize(
@@ -358,7 +362,7 @@ def summarize(
             "aborted": dict(sorted(aborted.items())),
             "samples_with_event": dict(sorted(events.items())),
             "metrics": {
-                k: _quantiles([r["metrics"][k] for r in mine if k in r["metrics"]]) for k in names
+                k: quantiles([r["metrics"][k] for r in mine if k in r["metrics"]]) for k in names
             },
         }
     better = {k: 0 for k in names}
@@ -410,37 +414,11 @@ def _write_text(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def write_runs_csv(path: Path, rows: list[dict], cfg: ArmConfig | None = None) -> None:
-    """Write runs.csv: sample, controller, seed, parameters, metrics, steps, aborted, events."""
-    params = list(dict.fromkeys(k for r in rows for k in r["params"]))
-    names = metric_names(rows, cfg)
-    header = ["sample", "controller", "seed"] + params + names
-    header += ["steps", "aborted", "abort_detail", "events"]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(header)
-        for r in rows:
-            ab = r["aborted"] or {}
-            w.writerow(
-                [r["sample"], r["controller"], r["seed"]]
-                + [repr(r["params"][k]) for k in params]
-                + [repr(r["metrics"][k]) if k in r["metrics"] else "" for k in names]
-                + [
-                    r["steps"],
-                    ab.get("kind", ""),
-                    ab.get("detail", ""),
-                    "; ".join(_event_text(e) for e in r["events"]),
-                ]
-            )
-    tmp.replace(path)
-
-
 def write_outputs(out: Path, result: dict) -> list[Path]:
     """Write runs.csv, summary.json and fig5_montecarlo.png in ``out``; return their paths."""
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "runs.csv", out / "summary.json", out / "fig5_montecarlo.png"]
-    write_runs_csv(paths[0], result["rows"], result.get("cfg"))
+    studies.write_runs_csv(paths[0], result["spec"], result["records"])
     _write_text(paths[1], summary_json(result["summary"]))
     montecarlo_figure(result["rows"], result["summary"], paths[2])
     return paths
@@ -539,28 +517,6 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
 
 
 # --------------------------------------------------------------------------- console
-def tty_progress(label: str) -> Callable[[int, int, float], None] | None:
-    """Return a progress bar on stderr when it is a terminal, else None."""
-    if not sys.stderr.isatty():
-        return None
-    t0 = time.perf_counter()
-
-    def show(done: int, total: int, sim_s: float) -> None:
-        width = 30
-        n = int(width * done / total)
-        wall = time.perf_counter() - t0
-        left = f"{wall * (total - done) / done:4.0f} s left" if done else "starting"
-        sys.stderr.write(
-            f"\r{label} [{'#' * n}{'.' * (width - n)}] {done}/{total} runs, "
-            f"{sim_s / max(wall, 1e-9):.1f} sim s/s, {left} "
-        )
-        if done == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    return show
-
-
 def format_summary(result: dict) -> str:
     """Format a few lines for the console: medians [p5, p95] and the paired fractions."""
     s = result["summary"]
@@ -591,7 +547,7 @@ def format_summary(result: dict) -> str:
     wall, cpu, sim = result["wall_time_s"], result["cpu_time_s"], result["sim_s"]
     lines.append(
         f"  {sim:.1f} simulated s in {wall:.1f} wall s: "
-        f"{sim / max(wall, 1e-9):.2f} simulated s per wall s (jobs {result['jobs']}); "
+        f"{sim / max(wall, 1e-9):.2f} simulated s per wall s ({result['where']}); "
         f"{cpu:.1f} CPU s, {sim / max(cpu, 1e-9):.2f} simulated s per CPU s"
     )
     return "\n".join(lines)

@@ -1,0 +1,375 @@
+"""
+Gain sweeps (``reconfig-insmc sweep``): one law's gain over a grid, on drawn plants.
+
+One law, one gain set to each value of a grid on every module (``gain``), or several gains
+multiplied by each factor of the grid (``scale``: a common scale of the catalogue's values),
+over ``samples`` plants drawn as ``montecarlo`` draws them (the same plants at every grid point
+and for every law: paired). Other laws (``others``) run at their catalogue gains beside it.
+
+Per configuration, law and grid point: the tracking (end-effector RMS error, median and p95)
+against the chattering (motor-torque total variation summed over the joints, median) and
+against the wall force (constraint-force RMS, median), with the non-dominated points
+(:func:`non_dominated`: no other point is at least as good on both and better on one) of every
+law and grid point marked, for the median and for the p95 of the tracking.
+
+Outputs (docs/outputs.md): ``runs.csv``, ``summary.json`` (the same bytes for the same
+arguments whatever the executor) and ``fig_tradeoff.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+from reconfig_insmc.analysis import montecarlo as mc
+from reconfig_insmc.analysis import studies
+
+SUMMARY_FORMAT = "reconfig_insmc.sweep/1"
+CATALOGUE = "catalogue"
+#: the trade-off panels: (name, measure of a run, axis label)
+PANELS = (
+    ("torque_tv", "motor-torque total variation, summed over the joints, median (N m/s)"),
+    ("wall_force", "wall-force RMS, median (N)"),
+)
+
+
+# --------------------------------------------------------------------------- gains
+def law_gains(module, law: str):
+    """Return the gains (a frozen dataclass) of ``law`` on ``module``: where a law keeps them."""
+    g = getattr(module, law, None)
+    if g is None or not dataclasses.is_dataclass(g):
+        raise studies.StudyError(f"law {law!r} has no gains on module {module.name}")
+    return g
+
+
+def _get(gains, name: str):
+    obj = gains
+    for part in name.split("."):
+        fields = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else ()
+        if part not in fields:
+            raise KeyError(part)
+        obj = getattr(obj, part)
+    return obj
+
+
+def _set(gains, name: str, value):
+    head, _, rest = name.partition(".")
+    if rest:
+        return dataclasses.replace(gains, **{head: _set(getattr(gains, head), rest, value)})
+    return dataclasses.replace(gains, **{head: value})
+
+
+def gain_names(gains, prefix: str = "") -> list[str]:
+    """Return the numeric gains of ``gains`` (nested ones as ``outer.inner``)."""
+    out = []
+    for f in dataclasses.fields(gains):
+        v = getattr(gains, f.name)
+        if dataclasses.is_dataclass(v):
+            out += gain_names(v, prefix + f.name + ".")
+        elif isinstance(v, (int, float, tuple)) and not isinstance(v, bool):
+            out.append(prefix + f.name)
+    return out
+
+
+def with_gains(cfg, law: str, names, value: float, scale: bool):
+    """
+    Return ``cfg`` with the gains ``names`` of ``law`` set to ``value`` on every module, or
+    (``scale``) multiplied by it (a tuple-valued gain element by element).
+    """
+    mods = []
+    for m in cfg.modules:
+        g = law_gains(m, law)
+        for name in names:
+            old = _get(g, name)
+            if scale:
+                new = tuple(x * value for x in old) if isinstance(old, tuple) else old * value
+            else:
+                new = value
+            g = _set(g, name, new)
+        mods.append(dataclasses.replace(m, **{law: g}))
+    return dataclasses.replace(cfg, modules=tuple(mods))
+
+
+def non_dominated(points: list) -> list[bool]:
+    """
+    Mark the points (x, y) no other point dominates, both to be minimized.
+
+    (x', y') dominates (x, y) when x' <= x and y' <= y with one of them strictly lower. A point
+    with a None coordinate is not on the front and dominates nothing.
+    """
+    ok = [p is not None and None not in p and all(map(math.isfinite, p)) for p in points]
+    out = []
+    for i, p in enumerate(points):
+        if not ok[i]:
+            out.append(False)
+            continue
+        out.append(not any(
+            ok[j] and q[0] <= p[0] and q[1] <= p[1] and (q[0] < p[0] or q[1] < p[1])
+            for j, q in enumerate(points) if j != i
+        ))
+    return out
+
+
+# --------------------------------------------------------------------------- the study
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A sweep: arms, the law and its gains, the grid, the other laws, the draws."""
+
+    cfgs: tuple
+    law: str
+    names: tuple
+    scale: bool
+    grid: tuple
+    others: tuple
+    samples: int
+    spread: float
+    seed: int
+    durations: tuple
+
+    @classmethod
+    def from_arguments(cls, cfgs, law, gain=None, scale=None, grid=(), others=(), samples=30,
+                       spread=mc.DEFAULT_SPREAD, seed=0, duration=None) -> "SweepSpec":
+        """Check the arguments (StudyError, one line, for a bad one) and build the sweep."""
+        known = studies.available_laws()
+        for x in (law, *others):
+            if x not in known:
+                raise studies.StudyError(f"unknown law {x!r}; the laws are {', '.join(known)}")
+        if law in others:
+            raise studies.StudyError(f"--others: {law!r} is the swept law")
+        if (gain is None) == (not scale):
+            raise studies.StudyError("give one of --gain NAME or --scale NAME [NAME ...]")
+        names = (gain,) if gain is not None else tuple(dict.fromkeys(scale))
+        g0 = law_gains(cfgs[0].modules[0], law)
+        for name in names:
+            try:
+                v = _get(g0, name)
+            except KeyError:
+                raise studies.StudyError(
+                    f"law {law!r} has no gain {name!r}; its gains are "
+                    f"{', '.join(gain_names(g0))}"
+                ) from None
+            if not isinstance(v, (int, float, tuple)) or isinstance(v, bool):
+                raise studies.StudyError(f"{law} gain {name!r} is not a number")
+            if isinstance(v, tuple) and gain is not None:
+                raise studies.StudyError(
+                    f"{law} gain {name!r} has {len(v)} values: sweep it with --scale"
+                )
+        grid = tuple(float(v) for v in grid)
+        if not grid:
+            raise studies.StudyError("--grid: give at least one value")
+        for v in grid:
+            if not math.isfinite(v) or v < 0 or (scale and v == 0):
+                raise studies.StudyError(
+                    f"--grid: {v!r} is not a {'positive factor' if scale else 'gain >= 0'}"
+                )
+        if len(set(grid)) != len(grid):
+            raise studies.StudyError("--grid: a value given twice")
+        names_c = [c.name for c in cfgs]
+        if len(set(names_c)) != len(names_c):
+            raise studies.StudyError(f"two configurations of the same name: "
+                                     f"{', '.join(names_c)}")
+        mc.check_draws(samples, spread, seed)
+        durations = tuple(
+            c.simulation.duration if duration is None else float(duration) for c in cfgs
+        )
+        return cls(tuple(cfgs), law, names, bool(scale), grid, tuple(others), samples, spread,
+                   seed, durations)
+
+    def points(self) -> list[tuple[str, str, float | None]]:
+        """Return (law, point label, grid value) of every point: the grid, then the others."""
+        return [(self.law, f"{v:g}", v) for v in self.grid] + [
+            (x, CATALOGUE, None) for x in self.others
+        ]
+
+    def study(self) -> tuple[studies.StudySpec, list[studies.Task]]:
+        """Return the engine's spec and tasks: per arm, point and drawn plant."""
+        spec = studies.StudySpec(
+            params={
+                "study": "sweep",
+                "configs": [[c.name, studies.config_digest(c)] for c in self.cfgs],
+                "law": self.law,
+                "gains": list(self.names),
+                "scale": self.scale,
+                "grid": list(self.grid),
+                "others": list(self.others),
+                "samples": self.samples,
+                "spread": self.spread,
+                "seed": self.seed,
+                "durations_s": list(self.durations),
+            },
+            key_columns=("config", "law", "point", "sample"),
+            param_columns=mc.param_columns(self.cfgs),
+            metric_columns=mc.metric_columns(self.cfgs),
+        )
+        tasks = []
+        for cfg, duration in zip(self.cfgs, self.durations):
+            draws = []
+            for i in range(self.samples):
+                s = mc.sample_seed(self.seed, i)
+                draws.append((i, s, *mc.draw_plant(cfg, s, self.spread)))
+            for law, label, v in self.points():
+                for i, s, plant, values in draws:
+                    if v is not None:
+                        plant = with_gains(plant, law, self.names, v, self.scale)
+                    tasks.append(studies.Task((cfg.name, law, label, i),
+                                              (i, law, s, plant, duration, values)))
+        return spec, tasks
+
+
+def run_sweep(study: SweepSpec, *, jobs: int | None = None, scheduler: str | None = None,
+              out: Path | None = None, resume: bool = False, progress=None) -> dict:
+    """Run the sweep on the engine; return {"study", "spec", "result", "summary"}."""
+    spec, tasks = study.study()
+    jobs = studies.default_jobs() if jobs is None else int(jobs)
+    res = studies.run_study(
+        spec, tasks, mc.run_sample, jobs=jobs, scheduler=scheduler,
+        journal=None if out is None else Path(out) / "runs.csv", resume=resume,
+        progress=progress,
+    )
+    return {"study": study, "spec": spec, "result": res, "summary": summarize(study, res.rows)}
+
+
+def summarize(study: SweepSpec, rows: list[dict]) -> dict:
+    """Build summary.json: per arm, every point's statistics and its place on the fronts."""
+    configs = {}
+    for cfg, duration in zip(study.cfgs, study.durations):
+        joints = [m.name for m in cfg.modules]
+        pts = []
+        for law, label, v in study.points():
+            mine = [r for r in rows if r["config"] == cfg.name and r["law"] == law
+                    and str(r["point"]) == label]
+            ee = [e for e in map(studies.tracking, mine) if e is not None]
+            pts.append({
+                "law": law,
+                "point": label,
+                "value": v,
+                "runs": len(mine),
+                "completed": len(ee),
+                "end_effector_rms_m": mc.quantiles(ee),
+                "torque_tv": mc.quantiles([x for x in (studies.chattering(r, joints)
+                                                       for r in mine) if x is not None]),
+                "wall_force": mc.quantiles([x for x in map(studies.wall_force, mine)
+                                            if x is not None]),
+            })
+        for panel, _ in PANELS:
+            for stat in ("median", "p95"):
+                front = non_dominated([
+                    (p["end_effector_rms_m"][stat], p[panel]["median"]) for p in pts
+                ])
+                for p, f in zip(pts, front):
+                    p.setdefault("front", {})[f"{panel}.{stat}"] = f
+        configs[cfg.name] = {"joints": joints, "duration_s": duration, "points": pts}
+    return {
+        "format": SUMMARY_FORMAT,
+        "law": study.law,
+        "gains": list(study.names),
+        "scale": study.scale,
+        "grid": list(study.grid),
+        "others": list(study.others),
+        "samples": study.samples,
+        "spread": study.spread,
+        "seed": study.seed,
+        "distribution": mc.DISTRIBUTION,
+        "front": "non-dominated in (end-effector RMS median or p95, the panel's median), "
+                 "both minimized, over every law and grid point",
+        "configs": configs,
+    }
+
+
+# --------------------------------------------------------------------------- outputs
+def tradeoff_figure(summary: dict, path: Path) -> None:
+    """
+    Draw the trade-off: tracking against chattering and against wall force, per arm.
+
+    Each point: median (filled) and p95 (open) of the end-effector RMS error, joined by a
+    line, labelled with its grid value; the non-dominated fronts of the medians (solid) and of
+    the p95s (dashed) drawn through their points.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfgs = list(summary["configs"])
+    fig, axes = plt.subplots(len(cfgs), len(PANELS), figsize=(11.5, 4.4 * len(cfgs)),
+                             squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    laws = list(dict.fromkeys([summary["law"], *summary["others"]]))
+    what = "/".join(summary["gains"]) + (" scaled by" if summary["scale"] else " =")
+    for r, cname in enumerate(cfgs):
+        pts = summary["configs"][cname]["points"]
+        for ax, (panel, label) in zip(axes[r], PANELS):
+            for p in pts:
+                x = p[panel]["median"]
+                m, q = p["end_effector_rms_m"]["median"], p["end_effector_rms_m"]["p95"]
+                if x is None or m is None:
+                    continue
+                col = colors[laws.index(p["law"]) % len(colors)]
+                ax.plot([x, x], [1e3 * m, 1e3 * q], color=col, lw=0.8, alpha=0.6)
+                ax.plot([x], [1e3 * m], "o", color=col)
+                ax.plot([x], [1e3 * q], "o", mfc="none", color=col)
+                tag = p["law"].upper() + (f" {p['point']}" if p["value"] is not None else "")
+                ax.annotate(tag, (x, 1e3 * q), textcoords="offset points", xytext=(4, 3),
+                            fontsize=7, color=col)
+            for stat, ls in (("median", "-"), ("p95", "--")):
+                front = sorted(
+                    (p[panel]["median"], 1e3 * p["end_effector_rms_m"][stat])
+                    for p in pts if p["front"][f"{panel}.{stat}"]
+                )
+                if front:
+                    xs, ys = zip(*front)
+                    ax.step(xs, ys, where="post", color="k", ls=ls, lw=1, alpha=0.7,
+                            label=f"non-dominated front ({stat})")
+                    ax.plot(xs, ys, "s", ms=11, mfc="none", mec="k", alpha=0.5)
+            ax.set_xlabel(label, fontsize=8)
+            ax.set_ylabel("end-effector RMS error (mm): median (filled), p95 (open)",
+                          fontsize=8)
+            ys = [1e3 * p["end_effector_rms_m"][k] for p in pts for k in ("median", "p95")
+                  if p["end_effector_rms_m"][k] is not None]
+            if ys and min(ys) > 0 and max(ys) > 20 * min(ys):
+                ax.set_yscale("log")
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=7)
+            ax.set_title(f"configuration {cname}: {summary['law'].upper()} {what} over "
+                         f"{', '.join(f'{v:g}' for v in summary['grid'])}", fontsize=9)
+    fig.suptitle(f"{summary['samples']} plants drawn \u00b1{100 * summary['spread']:g} % "
+                 "around the catalogue, the same plants at every point", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_outputs(out: Path, result: dict) -> list[Path]:
+    """Write runs.csv, summary.json and fig_tradeoff.png in ``out``; return their paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "runs.csv", out / "summary.json", out / "fig_tradeoff.png"]
+    studies.write_runs_csv(paths[0], result["spec"], result["result"].records)
+    mc._write_text(paths[1], mc.summary_json(result["summary"]))
+    tradeoff_figure(result["summary"], paths[2])
+    return paths
+
+
+def format_summary(result: dict) -> str:
+    """One line per arm and point: tracking median/p95, chattering, wall force, fronts."""
+    s, res = result["summary"], result["result"]
+    lines = []
+    for cname, c in s["configs"].items():
+        lines.append(f"configuration {cname}: {s['samples']} drawn plants")
+        for p in c["points"]:
+            ee, tv, f = p["end_effector_rms_m"], p["torque_tv"], p["wall_force"]
+            on = [k for k, v in p["front"].items() if v]
+            tag = p["law"].upper() + (f" {p['point']}" if p["value"] is not None else
+                                      " (catalogue)")
+            if ee["median"] is None:
+                lines.append(f"  {tag}: no completed run")
+                continue
+            lines.append(
+                f"  {tag}: EE RMS median {1e3 * ee['median']:.4f} mm, p95 "
+                f"{1e3 * ee['p95']:.4f} mm; torque TV {tv['median']:.1f} N m/s; wall force "
+                f"{f['median']:.2f} N; {p['completed']}/{p['runs']} completed"
+                + (f"; on the front: {', '.join(on)}" if on else "")
+            )
+    lines.append(f"  {len(res.wall_s)} runs here ({res.done_before} before), {res.sim_s:.1f} "
+                 f"simulated s in {res.wall_time_s:.1f} wall s on {res.where}")
+    return "\n".join(lines)
