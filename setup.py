@@ -17,6 +17,8 @@ setup(
     ],
     package_data={package_name: []},
     install_requires=["setuptools"],
+    # studies on a dask.distributed cluster (reconfig-insmc ... --scheduler ADDRESS)
+    extras_require={"distributed": ["distributed==2026.8.0", "dask==2026.8.0"]},
     zip_safe=True,
     maintainer="reconfig_insmc maintainers",
     maintainer_email="maintainers@reconfig-insmc.invalid",
