@@ -287,7 +287,7 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[tuple[cf.E
 
                 cluster = stack.enter_context(distributed.LocalCluster(
                     n_workers=where, threads_per_worker=1, processes=True,
-                    dashboard_address=None, silence_logs=logging.ERROR,
+                    host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
                 ))
                 target, what = cluster, f"dask LocalCluster of {where} workers"
             else:
@@ -323,6 +323,26 @@ def _call(worker: Callable, run: tuple) -> tuple[dict, float]:
     return row, time.perf_counter() - t0
 
 
+def _results(ex: cf.Executor, worker: Callable, tasks: list, window: int):
+    """
+    Yield (task, worker's result) as they finish, with at most ``window`` tasks submitted.
+
+    ``window`` 1 on this process: each run is handed back (and journaled) before the next.
+    """
+    it = iter(tasks)
+    running: dict = {}
+    while True:
+        for task in it:
+            running[ex.submit(_call, worker, task.run)] = task
+            if len(running) >= window:
+                break
+        if not running:
+            return
+        finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+        for f in finished:
+            yield running.pop(f), f.result()
+
+
 # --------------------------------------------------------------------------- running
 @dataclasses.dataclass
 class StudyResult:
@@ -349,6 +369,16 @@ def _sort_and_parse(spec, tasks, done):
     return records, [parse_record(spec, r) for r in records]
 
 
+def unfinished_marker(journal: Path) -> Path:
+    """Return the file that says ``journal`` is the runs of a study still under way."""
+    return journal.with_name(journal.name + ".unfinished")
+
+
+def _data_rows(journal: Path) -> int:
+    with open(journal, "rb") as fh:
+        return max(0, sum(1 for _ in fh) - 2)
+
+
 def run_study(
     spec: StudySpec,
     tasks: list[Task],
@@ -363,59 +393,58 @@ def run_study(
     """
     Run ``worker(task.run)`` for every task not yet in ``journal``; return the rows in order.
 
-    ``journal`` (runs.csv) gets each finished run appended and flushed as it arrives. Without
-    ``resume`` an existing journal of an unfinished study is refused (its runs would be lost);
-    that of a finished one is replaced. ``progress(done, total, sim_s)`` after each run.
+    ``journal`` (runs.csv) gets each finished run appended and flushed as it arrives, and
+    ``runs.csv.unfinished`` beside it says so until the study is done; then runs.csv is
+    rewritten in task order and the marker removed. Without ``resume`` the runs of an
+    unfinished study are refused (they would be lost); those of a finished one are replaced.
+    ``progress(done, total, sim_s)`` after each run.
     """
     keys = [tuple(str(v) for v in t.cells) for t in tasks]
     if len(set(keys)) != len(keys):
         raise StudyError("two tasks of the study have the same key")
+    if scheduler:  # a bad address or no dask: one line before anything is written
+        parse_scheduler(scheduler)
+        _dask()
     known = set(keys)
     nkey = len(spec.key_columns)
     done: dict = {}
-    if journal is not None and journal.exists():
-        if resume:
-            for r in read_journal(journal, spec):
-                k = tuple(r[:nkey])
-                if k not in known:
-                    raise StudyError(f"{journal}: a row {', '.join(k)} that is not a task of "
-                                     "this study")
-                parse_record(spec, r)
-                done[k] = r
-        else:
-            try:
-                finished = len(read_journal(journal, spec)) >= len(tasks)
-            except StudyError:
-                finished = False
-            if not finished and journal.stat().st_size > 0:
-                raise StudyError(
-                    f"{journal} holds the runs of an unfinished study: finish it with --resume, "
-                    "or give another --out"
-                )
-    elif resume:
-        raise StudyError(f"--resume: no {journal or 'runs.csv'} to resume")
+    marker = None if journal is None else unfinished_marker(journal)
+    if resume:
+        if journal is None or not journal.exists():
+            raise StudyError(f"--resume: there is no {journal or 'runs.csv'} to resume")
+        for r in read_journal(journal, spec):
+            k = tuple(r[:nkey])
+            if k not in known:
+                raise StudyError(f"{journal}: a row {', '.join(k)} that is not a task of "
+                                 "this study")
+            parse_record(spec, r)
+            done[k] = r
+    elif journal is not None and journal.exists() and marker.exists() and _data_rows(journal):
+        raise StudyError(
+            f"{journal} holds the runs of an unfinished study: finish it with --resume, "
+            "or give another --out"
+        )
     pending = [t for t, k in zip(tasks, keys) if k not in done]
     done_before = len(done)
     wall_s: dict = {}
     sim_s = 0.0
     t0 = time.perf_counter()
-    fh = None
-    if journal is not None:
-        if resume:
-            fh = open(journal, "a", newline="")
-        else:
-            fh = open(journal, "w", newline="")
-            fh.write(spec.header_line() + "\n" + _csv_line(spec.columns))
-            fh.flush()
-    if progress is not None:
-        progress(len(done), len(tasks), 0.0)
     jobs = max(1, min(jobs, len(pending) or 1))
+    window = 1 if not scheduler and jobs == 1 else (1024 if scheduler else 4 * jobs)
+    fh = None
     try:
         with executor(jobs, scheduler) as (ex, where):
-            futures = {ex.submit(_call, worker, t.run): t for t in pending}
-            for f in cf.as_completed(futures):
-                task = futures.pop(f)
-                row, wall = f.result()
+            if journal is not None:
+                marker.touch()
+                if resume:
+                    fh = open(journal, "a", newline="")
+                else:
+                    fh = open(journal, "w", newline="")
+                    fh.write(spec.header_line() + "\n" + _csv_line(spec.columns))
+                    fh.flush()
+            if progress is not None:
+                progress(len(done), len(tasks), 0.0)
+            for task, (row, wall) in _results(ex, worker, pending, window):
                 rec = record(spec, task, row)
                 if fh is not None:
                     fh.write(_csv_line(rec))
@@ -438,6 +467,9 @@ def run_study(
         if fh is not None:
             fh.close()
     records, rows = _sort_and_parse(spec, tasks, done)
+    if journal is not None:
+        write_runs_csv(journal, spec, records)
+        marker.unlink(missing_ok=True)
     return StudyResult(rows, records, time.perf_counter() - t0, sim_s, wall_s, done_before,
                        where, jobs)
 
