@@ -34,6 +34,7 @@ import os
 import re
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Callable, Iterator
@@ -237,8 +238,22 @@ class InlineExecutor(cf.Executor):
         return f
 
 
-def _ignore_sigint() -> None:
+def _worker_init() -> None:
+    """
+    Set up a pool worker: Ctrl-C is the parent's to handle, and the worker ends with it.
+
+    A parent killed outright (SIGKILL) cannot stop its pool: each worker watches its parent
+    and exits once it is gone, instead of waiting for work that will not come.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers on Ctrl-C
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def default_jobs() -> int:
@@ -303,7 +318,7 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[tuple[cf.E
         yield InlineExecutor(), "this process"
         return
     ctx = multiprocessing.get_context("spawn")
-    pool = cf.ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_ignore_sigint)
+    pool = cf.ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
     try:
         yield pool, f"a pool of {jobs} processes"
     except BaseException:
@@ -405,6 +420,44 @@ def run_study(
     if scheduler:  # a bad address or no dask: one line before anything is written
         parse_scheduler(scheduler)
         _dask()
+    with contextlib.ExitStack() as stack:
+        if journal is not None:
+            stack.enter_context(_only_study_in(journal))
+        if threading.current_thread() is threading.main_thread():
+            stack.enter_context(_sigterm_as_interrupt())
+        return _run_study(spec, tasks, keys, worker, jobs, scheduler, journal, resume, progress)
+
+
+@contextlib.contextmanager
+def _only_study_in(journal: Path):
+    """Hold a lock on the journal's directory: one study at a time writes there."""
+    import fcntl
+
+    fd = os.open(journal.parent, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise StudyError(f"{journal.parent}: another study is running there") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM stops the study as Ctrl-C does: the workers stopped, the finished runs kept."""
+    def stop(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run_study(spec, tasks, keys, worker, jobs, scheduler, journal, resume, progress):
     known = set(keys)
     nkey = len(spec.key_columns)
     done: dict = {}
