@@ -522,7 +522,7 @@ def cmd_replay(args) -> int:
 
 
 def _study_arguments(p, samples: int) -> None:
-    """The arguments every study takes: draws, duration, executor, output, resume."""
+    """Add the arguments every study takes: draws, duration, executor, output, resume."""
     p.add_argument("--samples", type=_whole_number(1), default=samples,
                    help=f"drawn plants (default {samples})")
     p.add_argument(

@@ -309,3 +309,34 @@ def test_scheduler_without_dask_says_what_to_install(tmp_path, capsys, monkeypat
     out, err = capsys.readouterr()
     assert rc == 2 and out == ""
     assert len(err.splitlines()) == 1 and "pip install 'reconfig_insmc[distributed]'" in err
+
+
+def test_sweep_writes_the_points_and_fronts_its_runs_give(tmp_path):
+    r = _run("sweep", tmp_path, "--configs", "a", "--law", "smc", "--scale", "gain_nm",
+             "--grid", "1", "2", "--others", "insmc", "--samples", "3", "--duration", "0.2",
+             "--jobs", "2")
+    assert r.returncode == 0, r.stderr
+    params, rows = _csv_rows(tmp_path / "runs.csv")
+    assert params["study"] == "sweep" and params["grid"] == [1.0, 2.0]
+    assert [(x["law"], x["point"], x["sample"]) for x in rows] == [
+        (law, p, str(i)) for law, p in (("smc", "1"), ("smc", "2"), ("insmc", "catalogue"))
+        for i in range(3)]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    pts = summary["configs"]["A"]["points"]
+    expected = [("smc", "1"), ("smc", "2"), ("insmc", "catalogue")]
+    assert [(p["law"], p["point"]) for p in pts] == expected
+    xy = {}
+    for p in pts:
+        mine = [x for x in rows if (x["law"], x["point"]) == (p["law"], p["point"])]
+        ee = [float(x["end_effector.rms_error_m"]) for x in mine]
+        tv = [float(x["joints.joint1.torque_tv_nm_per_s"]) + float(
+            x["joints.joint2.torque_tv_nm_per_s"]) for x in mine]
+        assert p["end_effector_rms_m"]["median"] == float(np.median(ee))
+        assert p["torque_tv"]["median"] == pytest.approx(float(np.median(tv)), rel=1e-12)
+        xy[p["point"]] = (float(np.median(ee)), float(np.median(tv)))
+    # the front by hand: a point is off it when another is no worse on both and better on one
+    for p in pts:
+        a = xy[p["point"]]
+        beaten = any(b[0] <= a[0] and b[1] <= a[1] and b != a for b in xy.values())
+        assert p["front"]["torque_tv.median"] == (not beaten)
+    assert (tmp_path / "fig_tradeoff.png").read_bytes().startswith(b"\x89PNG")

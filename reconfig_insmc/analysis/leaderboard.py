@@ -322,7 +322,7 @@ def _q(q: dict, fmt: str) -> str:
 
 
 def leaderboard_markdown(summary: dict, timing_doc: dict | None = None) -> str:
-    """The leaderboard as markdown: one row per configuration and law."""
+    """Return the leaderboard as markdown: one row per configuration and law."""
     ref = summary["reference"]
     thr = summary["failure"]["threshold_m"]
     lines = [
@@ -435,7 +435,7 @@ def write_outputs(out: Path, result: dict) -> list[Path]:
 
 
 def format_summary(result: dict) -> str:
-    """The leaderboard's table and how long the study took."""
+    """Return the leaderboard's table and how long the study took."""
     res = result["result"]
     return (
         leaderboard_markdown(result["summary"], result["timing"])

@@ -143,8 +143,10 @@ def _cell_value(text: str):
 
 def parse_record(spec: StudySpec, cells: list[str]) -> dict:
     """
-    Read a run back from its CSV cells: the key columns, ``seed``, ``params``, ``metrics``,
-    ``steps``, ``aborted`` ({kind, detail} or None) and ``events`` ([{kind, module, t, count}]).
+    Read a run back from its CSV cells.
+
+    The row has the key columns, ``seed``, ``params``, ``metrics``, ``steps``, ``aborted``
+    ({kind, detail} or None) and ``events`` ([{kind, module, t, count}]).
 
     Raises StudyError for cells that are not a row of ``spec``.
     """

@@ -74,8 +74,10 @@ def gain_names(gains, prefix: str = "") -> list[str]:
 
 def with_gains(cfg, law: str, names, value: float, scale: bool):
     """
-    Return ``cfg`` with the gains ``names`` of ``law`` set to ``value`` on every module, or
-    (``scale``) multiplied by it (a tuple-valued gain element by element).
+    Return ``cfg`` with the gains ``names`` of ``law`` set to ``value`` on every module.
+
+    With ``scale``, each is multiplied by ``value`` instead (a tuple-valued gain element by
+    element).
     """
     mods = []
     for m in cfg.modules:
