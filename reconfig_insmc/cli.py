@@ -246,19 +246,20 @@ def cmd_plot(args) -> int:
 def cmd_smc_sweep(args) -> int:
     import json
 
-    from reconfig_insmc.analysis.experiments import SMC_GAIN_GRID, SWEEP_CONFIGS, smc_gain_sweep
+    from reconfig_insmc.analysis import studies
+    from reconfig_insmc.analysis.experiments import SMC_GAIN_GRID, SWEEP_CONFIGS
     from reconfig_insmc.analysis.plotting import smc_sweep_figure
+    from reconfig_insmc.analysis.sweep import smc_threshold_sweep
 
-    configs = tuple(args.configs or SWEEP_CONFIGS)
-    for c in configs:
-        _load(c)  # a bad description is one error line before any run
+    cfgs = [_load(c) for c in (args.configs or SWEEP_CONFIGS)]  # one error line before any run
     out = _writable_dir(args.out)
-    table, data = smc_gain_sweep(
-        configs=configs,
-        gains=tuple(args.gains or SMC_GAIN_GRID),
-        duration=args.duration,
-        progress=lambda s: print(s, flush=True),
-    )
+    try:
+        table, data = smc_threshold_sweep(
+            cfgs, tuple(args.gains or SMC_GAIN_GRID), args.duration,
+            progress=studies.progress_bar("smc-sweep"), **_study_executor(args),
+        )
+    except studies.StudyError as exc:
+        raise UserError(str(exc)) from None
     (out / "smc_gain_sweep.md").write_text(table)
     (out / "smc_gain_sweep.json").write_text(json.dumps(data, indent=2) + "\n")
     smc_sweep_figure(data["rows"], data["thresholds"], out / "fig_smc_sweep.png")
@@ -311,7 +312,7 @@ def cmd_sweep(args) -> int:
         study = sweep.SweepSpec.from_arguments(
             cfgs, law=args.law, gain=args.gain, scale=args.scale, grid=args.grid,
             others=args.others or (), samples=args.samples, spread=args.spread,
-            seed=args.seed, duration=args.duration,
+            seed=args.seed, duration=args.duration, nominal=args.nominal,
         )
         out = _writable_dir(args.out)
         result = sweep.run_sweep(
@@ -634,7 +635,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True)
     pl.set_defaults(func=cmd_plot)
     sw = sub.add_parser(
-        "smc-sweep", help="SMC switching gain against tracking and chattering (in-process)"
+        "smc-sweep", help="the sweep that set SMC's K: sweep --law smc --gain gain_nm on the "
+        "catalogue plants, with SMC's sliding ratio"
     )
     sw.add_argument("--out", required=True)
     sw.add_argument("--duration", type=_positive_float, default=10.0)
@@ -648,6 +650,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="switching gains in N m (default: 0.01 x 2^(i/4), i = 0..16)",
     )
+    sw.add_argument(
+        "--jobs", type=_whole_number(1), default=None,
+        help="local processes (default: the cores; 1: in this process)",
+    )
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="a dask.distributed cluster, as for sweep")
     sw.set_defaults(func=cmd_smc_sweep)
     mc = sub.add_parser(
         "montecarlo",
@@ -674,6 +682,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the grid: gain values, or factors with --scale")
     swp.add_argument("--others", nargs="+", metavar="LAW",
                      help="other laws run at their catalogue gains, for comparison")
+    swp.add_argument("--nominal", action="store_true",
+                     help="on the catalogue's plant alone, no draws (--samples is not used)")
     _study_arguments(swp, samples=30)
     swp.set_defaults(func=cmd_sweep)
     cmp_ = sub.add_parser(

@@ -721,41 +721,16 @@ def sliding_thresholds(rows: list[dict]) -> dict:
     return out
 
 
-def smc_gain_sweep(
-    configs=SWEEP_CONFIGS,
-    gains=SMC_GAIN_GRID,
-    duration: float = 10.0,
-    progress: Callable[[str], None] | None = None,
-) -> tuple[str, dict]:
+def smc_sweep_report(rows: list[dict]) -> tuple[str, dict]:
     """
-    Sweep SMC's K (the same K on every module) on ``gains`` over ``configs``, in-process.
+    Return the SMC K sweep's markdown table and {'rows', 'thresholds'} from its ``rows``.
 
-    Judged per module type on the motor-side sliding variable, the quantity SMC controls
-    (:func:`sliding_ratio`). Returns (markdown table, {'rows', 'thresholds'}).
+    ``rows``: per K, configuration and joint, {'K', 'config', 'joint', 'type', 'ratio'
+    (:func:`sliding_ratio`, inf for a run that aborted), 'motor_rms_error_rad',
+    'rms_error_rad', 'torque_tv_nm_per_s', 'end_effector_rms_error_m' (None when aborted),
+    'events'}; the runs are ``reconfig-insmc sweep``'s (``analysis.sweep.smc_threshold_sweep``).
+    Judged per module type on the motor-side sliding variable, the quantity SMC controls.
     """
-    rows = []
-    for k in gains:
-        for c in configs:
-            cfg = with_smc_gain(load_arm_config(c), k)
-            if progress:
-                progress(f"{cfg.name} SMC K={k:g} N m")
-            arrays, events, _ = simulate(cfg, "smc", duration)
-            m = metrics_for(cfg, "smc", arrays, [e.as_dict() for e in events], duration)
-            for mod, j, r in zip(cfg.modules, m["joints"], sliding_ratio(cfg, arrays)):
-                rows.append(
-                    {
-                        "K": k,
-                        "config": cfg.name,
-                        "joint": mod.name,
-                        "type": mod.type_name,
-                        "ratio": r,
-                        "motor_rms_error_rad": j["motor_rms_error_rad"],
-                        "rms_error_rad": j["rms_error_rad"],
-                        "torque_tv_nm_per_s": j["torque_tv_nm_per_s"],
-                        "end_effector_rms_error_m": m["end_effector"]["rms_error_m"],
-                        "events": len(m["events"]),
-                    }
-                )
     thr = sliding_thresholds(rows)
     lines = [
         "| K (N m) | config | joint | type | RMS(s)/(b K h) | motor-side RMS error (rad) "
@@ -763,6 +738,10 @@ def smc_gain_sweep(
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        if r["end_effector_rms_error_m"] is None:
+            lines.append(f"| {r['K']:g} | {r['config']} | {r['joint']} | {r['type']} | aborted "
+                         f"| - | - | - | - | {r['events']} |")
+            continue
         lines.append(
             f"| {r['K']:g} | {r['config']} | {r['joint']} | {r['type']} | {r['ratio']:.2f} | "
             f"{r['motor_rms_error_rad']:.2e} | {r['rms_error_rad']:.2e} | "

@@ -157,12 +157,14 @@ def flatten_metrics(m: dict) -> dict:
     return out
 
 
-def run_sample(task: tuple) -> dict:
+def run_sample(task: tuple, diagnostics: Callable | None = None) -> dict:
     """
     Run one Monte-Carlo task ``(sample, controller, seed, cfg, duration, params)``; its row.
 
     A run that aborts (harmonic-drive overload, non-finite state, or an error of the model on a
-    drawn plant) gives a row with its event and no metrics.
+    drawn plant) gives a row with its event and no metrics. ``diagnostics(cfg, controller,
+    arrays)`` (a module-level function, so that it pickles) adds its numbers to the metrics of
+    a completed run.
     """
     sample, controller, seed, cfg, duration, params = task
     row = {"sample": sample, "controller": controller, "seed": seed, "params": params}
@@ -181,6 +183,8 @@ def run_sample(task: tuple) -> dict:
         if counters["aborted"]
         else flatten_metrics(metrics_for(cfg, controller, arrays, ev, duration))
     )
+    if diagnostics is not None and row["metrics"]:
+        row["metrics"].update(diagnostics(cfg, controller, arrays))
     return row
 
 

@@ -19,6 +19,7 @@ arguments whatever the executor) and ``fig_tradeoff.png``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from reconfig_insmc.analysis import studies
 
 SUMMARY_FORMAT = "reconfig_insmc.sweep/1"
 CATALOGUE = "catalogue"
+NOMINAL = "nominal"
 #: the trade-off panels: (name, measure of a run, axis label)
 PANELS = (
     ("torque_tv", "motor-torque total variation, summed over the joints, median (N m/s)"),
@@ -93,6 +95,18 @@ def with_gains(cfg, law: str, names, value: float, scale: bool):
     return dataclasses.replace(cfg, modules=tuple(mods))
 
 
+def sliding_ratios(cfg, law: str, arrays: dict) -> dict:
+    """
+    Return ``joints.<j>.sliding_ratio`` of an SMC run: RMS(s) / (b K h) per joint.
+
+    :func:`reconfig_insmc.analysis.experiments.sliding_ratio`: below 1 the joint slides.
+    """
+    from reconfig_insmc.analysis.experiments import sliding_ratio
+
+    return {f"joints.{m.name}.sliding_ratio": r
+            for m, r in zip(cfg.modules, sliding_ratio(cfg, arrays))}
+
+
 def non_dominated(points: list) -> list[bool]:
     """
     Mark the points (x, y) no other point dominates, both to be minimized.
@@ -128,11 +142,20 @@ class SweepSpec:
     spread: float
     seed: int
     durations: tuple
+    nominal: bool = False
+    sliding_ratio: bool = False
 
     @classmethod
     def from_arguments(cls, cfgs, law, gain=None, scale=None, grid=(), others=(), samples=30,
-                       spread=mc.DEFAULT_SPREAD, seed=0, duration=None) -> "SweepSpec":
-        """Check the arguments (StudyError, one line, for a bad one) and build the sweep."""
+                       spread=mc.DEFAULT_SPREAD, seed=0, duration=None, nominal=False,
+                       sliding_ratio=False) -> "SweepSpec":
+        """
+        Check the arguments (StudyError, one line, for a bad one) and build the sweep.
+
+        ``nominal``: on the catalogue's plant alone (no draws: ``samples`` 0); with
+        ``sliding_ratio`` (SMC only) each run also gives ``joints.<j>.sliding_ratio``
+        (:func:`sliding_ratios`).
+        """
         known = studies.available_laws()
         for x in (law, *others):
             if x not in known:
@@ -171,12 +194,17 @@ class SweepSpec:
         if len(set(names_c)) != len(names_c):
             raise studies.StudyError(f"two configurations of the same name: "
                                      f"{', '.join(names_c)}")
-        mc.check_draws(samples, spread, seed)
+        if sliding_ratio and (law, *others) != ("smc",):
+            raise studies.StudyError("the sliding ratio is SMC's: a sweep of smc alone")
+        if nominal:
+            samples = 0
+        else:
+            mc.check_draws(samples, spread, seed)
         durations = tuple(
             c.simulation.duration if duration is None else float(duration) for c in cfgs
         )
         return cls(tuple(cfgs), law, names, bool(scale), grid, tuple(others), samples, spread,
-                   seed, durations)
+                   seed, durations, bool(nominal), bool(sliding_ratio))
 
     def points(self) -> list[tuple[str, str, float | None]]:
         """Return (law, point label, grid value) of every point: the grid, then the others."""
@@ -199,14 +227,18 @@ class SweepSpec:
                 "spread": self.spread,
                 "seed": self.seed,
                 "durations_s": list(self.durations),
+                "nominal": self.nominal,
+                "sliding_ratio": self.sliding_ratio,
             },
             key_columns=("config", "law", "point", "sample"),
             param_columns=mc.param_columns(self.cfgs),
-            metric_columns=mc.metric_columns(self.cfgs),
+            metric_columns=mc.metric_columns(self.cfgs) + (
+                tuple(dict.fromkeys(f"joints.{m.name}.sliding_ratio" for c in self.cfgs
+                                    for m in c.modules)) if self.sliding_ratio else ()),
         )
         tasks = []
         for cfg, duration in zip(self.cfgs, self.durations):
-            draws = []
+            draws = [(NOMINAL, None, cfg, mc.draw_plant(cfg, 0, 0.0)[1])] if self.nominal else []
             for i in range(self.samples):
                 s = mc.sample_seed(self.seed, i)
                 draws.append((i, s, *mc.draw_plant(cfg, s, self.spread)))
@@ -224,8 +256,10 @@ def run_sweep(study: SweepSpec, *, jobs: int | None = None, scheduler: str | Non
     """Run the sweep on the engine; return {"study", "spec", "result", "summary"}."""
     spec, tasks = study.study()
     jobs = studies.default_jobs() if jobs is None else int(jobs)
+    worker = (functools.partial(mc.run_sample, diagnostics=sliding_ratios)
+              if study.sliding_ratio else mc.run_sample)
     res = studies.run_study(
-        spec, tasks, mc.run_sample, jobs=jobs, scheduler=scheduler,
+        spec, tasks, worker, jobs=jobs, scheduler=scheduler,
         journal=None if out is None else Path(out) / "runs.csv", resume=resume,
         progress=progress,
     )
@@ -277,6 +311,42 @@ def summarize(study: SweepSpec, rows: list[dict]) -> dict:
                  "both minimized, over every law and grid point",
         "configs": configs,
     }
+
+
+def smc_threshold_sweep(cfgs, gains, duration=10.0, *, jobs=None, scheduler=None,
+                        progress=None) -> tuple[str, dict]:
+    """
+    Run the sweep that set SMC's K: ``gain_nm`` on ``gains``, the catalogue's plants, ``cfgs``.
+
+    A case of :class:`SweepSpec` (``nominal``, ``sliding_ratio``), on the study engine; returns
+    :func:`reconfig_insmc.analysis.experiments.smc_sweep_report` of its runs.
+    """
+    from reconfig_insmc.analysis.experiments import smc_sweep_report
+
+    study = SweepSpec.from_arguments(cfgs, "smc", gain="gain_nm", grid=gains, duration=duration,
+                                     nominal=True, sliding_ratio=True)
+    res = run_sweep(study, jobs=jobs, scheduler=scheduler, progress=progress)
+    by = {(r["config"], str(r["point"])): r for r in res["result"].rows}
+    rows = []
+    for k in study.grid:
+        for cfg in cfgs:
+            r = by[(cfg.name, f"{k:g}")]
+            m = r["metrics"]
+            for mod in cfg.modules:
+                j = f"joints.{mod.name}."
+                rows.append({
+                    "K": k,
+                    "config": cfg.name,
+                    "joint": mod.name,
+                    "type": mod.type_name,
+                    "ratio": m.get(j + "sliding_ratio", math.inf),
+                    "motor_rms_error_rad": m.get(j + "motor_rms_error_rad"),
+                    "rms_error_rad": m.get(j + "rms_error_rad"),
+                    "torque_tv_nm_per_s": m.get(j + "torque_tv_nm_per_s"),
+                    "end_effector_rms_error_m": m.get("end_effector.rms_error_m"),
+                    "events": len(r["events"]),
+                })
+    return smc_sweep_report(rows)
 
 
 # --------------------------------------------------------------------------- outputs
@@ -357,7 +427,8 @@ def format_summary(result: dict) -> str:
     s, res = result["summary"], result["result"]
     lines = []
     for cname, c in s["configs"].items():
-        lines.append(f"configuration {cname}: {s['samples']} drawn plants")
+        lines.append(f"configuration {cname}: "
+                     + (f"{s['samples']} drawn plants" if s["samples"] else "the nominal plant"))
         for p in c["points"]:
             ee, tv, f = p["end_effector_rms_m"], p["torque_tv"], p["wall_force"]
             on = [k for k, v in p["front"].items() if v]
