@@ -546,8 +546,14 @@ def progress_bar(label: str) -> Callable[[int, int, float], None] | None:
     def show(done: int, total: int, sim_s: float) -> None:
         nonlocal bar
         if bar is None:
+            try:
+                cols = os.get_terminal_size(sys.stderr.fileno()).columns
+            except OSError:
+                cols = 0
+            # a terminal of no size (a bare pty) would get no bar at all: give it one
+            size = {"dynamic_ncols": True} if cols > 0 else {"ncols": 80, "nrows": 24}
             bar = tqdm(total=total, initial=done, desc=label, unit="run", file=sys.stderr,
-                       dynamic_ncols=True, smoothing=0.1)
+                       smoothing=0.1, **size)
         bar.update(done - bar.n)
         bar.set_postfix_str(f"{sim_s / max(time.perf_counter() - t0, 1e-9):.1f} sim s/s",
                             refresh=False)
