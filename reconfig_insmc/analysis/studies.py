@@ -547,11 +547,12 @@ def progress_bar(label: str) -> Callable[[int, int, float], None] | None:
         nonlocal bar
         if bar is None:
             try:
-                cols = os.get_terminal_size(sys.stderr.fileno()).columns
+                cols, rows = os.get_terminal_size(sys.stderr.fileno())
             except OSError:
-                cols = 0
+                cols = rows = 0
             # a terminal of no size (a bare pty) would get no bar at all: give it one
-            size = {"dynamic_ncols": True} if cols > 0 else {"ncols": 80, "nrows": 24}
+            size = ({"dynamic_ncols": True} if cols > 0 and rows > 0
+                    else {"ncols": cols or 80, "nrows": rows or 24})
             bar = tqdm(total=total, initial=done, desc=label, unit="run", file=sys.stderr,
                        smoothing=0.1, **size)
         bar.update(done - bar.n)
