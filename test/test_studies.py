@@ -340,3 +340,9 @@ def test_sweep_writes_the_points_and_fronts_its_runs_give(tmp_path):
         beaten = any(b[0] <= a[0] and b[1] <= a[1] and b != a for b in xy.values())
         assert p["front"]["torque_tv.median"] == (not beaten)
     assert (tmp_path / "fig_tradeoff.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_a_samples_seed_is_the_spawned_child_of_its_index():
+    children = np.random.SeedSequence(7).spawn(6)
+    for i, child in enumerate(children):
+        assert mc.sample_seed(7, i) == int(child.generate_state(1, dtype=np.uint64)[0])

@@ -5,8 +5,11 @@ Each sample draws the TRUE plant parameters of every module (docs/parameters.md,
 distributions"): x = x_true (1 + F u) with u uniform on [-1, 1], independently per module and
 parameter, F the spread (relative half-width). The controllers keep their nominal parameters.
 Both controllers run on the same drawn plant (a paired comparison). Sample i draws from
-``numpy.random.SeedSequence(seed, spawn_key=(i,))``, so a sample is the same whatever the number
-of worker processes; the rows are sorted before they are written.
+``numpy.random.SeedSequence(seed, spawn_key=(i,))`` (the i-th of ``SeedSequence(seed).spawn``),
+so a sample is the same whatever the executor. The runs go through the study engine
+(:mod:`reconfig_insmc.analysis.studies`: a process pool or a dask cluster, runs.csv journaled,
+``--resume``); :func:`draw_plant` and :func:`run_sample` are what ``sweep`` and ``compare`` use
+too.
 
 Outputs (docs/outputs.md): ``runs.csv`` (one row per sample and controller), ``summary.json``
 (median, p5, p95 per controller and metric, and the paired fraction of samples where INSMC does
