@@ -346,3 +346,37 @@ def test_a_samples_seed_is_the_spawned_child_of_its_index():
     children = np.random.SeedSequence(7).spawn(6)
     for i, child in enumerate(children):
         assert mc.sample_seed(7, i) == int(child.generate_state(1, dtype=np.uint64)[0])
+
+
+def test_ctrl_c_stops_the_pool_and_keeps_the_finished_runs(tmp_path):
+    args = ["--configs", "a", "--samples", "6", "--duration", "5", "--jobs", "2"]
+    cmd = [sys.executable, "-m", "reconfig_insmc.cli", "compare", *args, "--out", str(tmp_path)]
+    proc = subprocess.Popen(  # SIGINT as a terminal's Ctrl-C gives it (not ignored)
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while _data_rows(tmp_path / "runs.csv") < 2 and time.monotonic() < deadline:
+            assert proc.poll() is None, "the study ended before it could be interrupted"
+            time.sleep(0.02)
+        workers = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                                 text=True).stdout.split()
+        assert workers  # the pool's processes
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert proc.returncode == 130, err
+    kept = _data_rows(tmp_path / "runs.csv")
+    assert f"interrupted: {kept} of 14 runs kept" in err and "--resume" in err
+    assert "Traceback" not in err
+    deadline = time.monotonic() + 20
+    while [w for w in workers if Path(f"/proc/{w}").exists()] and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [w for w in workers if Path(f"/proc/{w}").exists()]  # every process stopped
+    resumed = _run("compare", tmp_path, *args, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"({kept} before)" in resumed.stdout and _data_rows(tmp_path / "runs.csv") == 14
