@@ -402,8 +402,9 @@ def leaderboard_figure(summary: dict, path: Path) -> None:
         thr = summary["failure"]["threshold_m"]
         ax.axhline(1e3 * thr, color="0.5", ls=":", lw=1, label="failure threshold")
         ax.set_yscale("log")
+        ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
         ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
-        ax.yaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         for x in (ax, bx):
             x.set_xlim(-0.6, len(laws) - 0.4)
         ax.set_xticks(range(len(laws)), [law.upper() for law in laws])
@@ -411,7 +412,8 @@ def leaderboard_figure(summary: dict, path: Path) -> None:
         ax.grid(True, axis="y", alpha=0.3)
         ax.legend(fontsize=7)
         bx.set_xticks(range(len(laws)), [law.upper() for law in laws])
-        bx.set_ylim(0, 100)
+        top = max(100 * c[law]["failure"]["ci95"][1] for law in laws)
+        bx.set_ylim(0, min(100.0, max(5.0, 1.25 * top)))
         bx.set_title("failures (%), 95 % Clopper-Pearson interval", fontsize=9)
         bx.grid(True, axis="y", alpha=0.3)
     fig.suptitle(f"{summary['samples']} plants drawn \u00b1{100 * summary['spread']:g} % around "

@@ -362,6 +362,7 @@ def tradeoff_figure(summary: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     cfgs = list(summary["configs"])
     fig, axes = plt.subplots(len(cfgs), len(PANELS), figsize=(11.5, 4.4 * len(cfgs)),
@@ -401,6 +402,10 @@ def tradeoff_figure(summary: dict, path: Path) -> None:
                   if p["end_effector_rms_m"][k] is not None]
             if ys and min(ys) > 0 and max(ys) > 20 * min(ys):
                 ax.set_yscale("log")
+                ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+                ax.yaxis.set_major_formatter(
+                    matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+                ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=7)
             ax.set_title(f"configuration {cname}: {summary['law'].upper()} {what} over "
