@@ -408,7 +408,7 @@ def tradeoff_figure(summary: dict, path: Path) -> None:
                 ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=7)
-            ax.set_title(f"configuration {cname}: {summary['law'].upper()} {what} over "
+            ax.set_title(f"configuration {cname}: {summary['law'].upper()} {what} "
                          f"{', '.join(f'{v:g}' for v in summary['grid'])}", fontsize=9)
     fig.suptitle(f"{summary['samples']} plants drawn \u00b1{100 * summary['spread']:g} % "
                  "around the catalogue, the same plants at every point", fontsize=10)
