@@ -92,7 +92,7 @@ def ros_run(
     """
     from reconfig_insmc.core.config import load_arm_config
     from reconfig_insmc.analysis.recordings import run_status
-    from reconfig_insmc.bag.mcap_io import message_counts
+    from reconfig_insmc.bag import message_counts
     from reconfig_insmc.runner import run
 
     cfg = load_arm_config(config)
@@ -359,7 +359,7 @@ def main(argv=None) -> int:
         "--realtime-duration", type=float, default=10.0,
         help="sim seconds of the realtime run (default 10)",
     )
-    ap.add_argument("--controller", default="insmc", choices=("insmc", "smc"))
+    ap.add_argument("--controller", default="insmc", help="an installed law")
     ap.add_argument(
         "--out", type=Path, default=None, help="keep the runs here (default: a temp dir, removed)"
     )

@@ -74,10 +74,11 @@ def _progress_printer(label: str):
 
 def _load(config: str):
     from reconfig_insmc.core.config import ConfigError, load_arm_config
+    from reconfig_insmc.core.registry import RegistryError
 
     try:
         return load_arm_config(config)
-    except ConfigError as exc:
+    except (ConfigError, RegistryError) as exc:
         raise UserError(str(exc)) from None
 
 
@@ -140,17 +141,22 @@ def _print_summary(m: dict) -> None:
 
 
 def cmd_report(args) -> int:
+    laws = args.controllers
+    if laws is not None and not {"smc", "insmc"} <= set(laws):
+        raise UserError("--controllers: the report compares smc and insmc: name both")
     out = _writable_dir(args.out)
     log = lambda s: print(s, flush=True)  # noqa: E731
     if args.backend == "inprocess":
         from reconfig_insmc.analysis.experiments import report_inprocess
 
-        summary = report_inprocess(out, args.duration, progress=log)
+        summary = report_inprocess(out, args.duration, progress=log, controllers=laws)
     else:
         from reconfig_insmc.runner import RunError, report_ros
 
         try:
-            summary = report_ros(out, args.duration, progress=log, mode=args.mode)
+            summary = report_ros(
+                out, args.duration, progress=log, mode=args.mode, controllers=laws
+            )
         except RunError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
@@ -293,6 +299,7 @@ def cmd_montecarlo(args) -> int:
             out=out,
             resume=args.resume,
             **_study_executor(args),
+            controllers=args.controllers,
         )
     except studies.StudyError as exc:
         raise UserError(str(exc)) from None
@@ -371,8 +378,8 @@ def cmd_urdf(args) -> int:
 def cmd_info(args) -> int:
     import json
 
-    from reconfig_insmc.bag.bag_tools import (
-        BagToolsError,
+    from reconfig_insmc.bag import (
+        McapIOError,
         format_info,
         format_recover,
         inspect_recording,
@@ -390,7 +397,7 @@ def cmd_info(args) -> int:
             )
             target = result["file"]
         info = inspect_recording(target)
-    except BagToolsError as exc:
+    except McapIOError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:  # e.g. no space left while recovering: not the user's input
         print(f"error: {args.file}: {exc}", file=sys.stderr)
@@ -413,11 +420,11 @@ def cmd_info(args) -> int:
 
 
 def cmd_recover(args) -> int:
-    from reconfig_insmc.bag.bag_tools import BagToolsError, format_recover, recover_recording
+    from reconfig_insmc.bag import McapIOError, format_recover, recover_recording
 
     try:
         result = recover_recording(args.file, args.out)
-    except BagToolsError as exc:
+    except McapIOError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:
         print(f"error: {args.file}: {exc}", file=sys.stderr)
@@ -487,11 +494,11 @@ def cmd_replay(args) -> int:
         if args.domain_id is None
         else _replay_number("--domain-id", args.domain_id, int, 0, True, 232)
     )
-    from reconfig_insmc.bag.replay import ReplayError, replay_topics
+    from reconfig_insmc.bag import McapIOError, replay_topics
 
     try:  # the recording and the topic names, before ROS starts
         replay_topics(path, args.topics)
-    except ReplayError as exc:
+    except McapIOError as exc:
         raise UserError(str(exc)) from None
     if domain is not None:
         os.environ["ROS_DOMAIN_ID"] = str(domain)
@@ -552,12 +559,74 @@ def _study_arguments(p, samples: int) -> None:
     )
 
 
+def _installed_laws() -> tuple[str, ...]:
+    from reconfig_insmc.core.registry import RegistryError, law_names
+
+    try:
+        return law_names()
+    except RegistryError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _law(text: str) -> str:
+    """Argument type: the name of an installed law."""
+    names = _installed_laws()
+    if text not in names:
+        raise argparse.ArgumentTypeError(
+            f"invalid choice: {text!r} (choose from {', '.join(names)})"
+        )
+    return text
+
+
+def _laws(text: str) -> tuple[str, ...]:
+    """Argument type: installed laws, comma-separated, each once."""
+    laws = tuple(x.strip() for x in text.split(","))
+    for law in laws:
+        _law(law)
+    if len(set(laws)) != len(laws):
+        raise argparse.ArgumentTypeError(f"a law is named twice in {text!r}")
+    return laws
+
+
+def cmd_controllers(args) -> int:
+    from reconfig_insmc.core.registry import RegistryError, distribution, law_class, law_names
+    from reconfig_insmc.core.law import parameter_table
+
+    try:
+        names = law_names()
+        classes = {n: law_class(n) for n in names}
+    except RegistryError as exc:
+        raise UserError(str(exc)) from None
+    if args.markdown:
+        print(parameter_table(classes), end="")
+        return 0
+    for n, cls in classes.items():
+        doc = (cls.__doc__ or "").strip().splitlines()
+        print(f"{n}  ({cls.__module__}.{cls.__name__}, from {distribution(n)})")
+        if doc:
+            print(f"    {doc[0]}")
+        for prm in cls.PARAMETERS:
+            print(
+                f"    {n}.{prm.name} [{prm.unit}] default {_shown(prm.default)}, "
+                f"{prm.bounds_text()}: {prm.description}"
+            )
+    return 0
+
+
+def _shown(v) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+    return v if isinstance(v, str) else f"{v:g}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="reconfig-insmc", description=__doc__.strip().splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("simulate", help="run the closed loop in one process")
     s.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
-    s.add_argument("--controller", choices=("insmc", "smc"), required=True)
+    s.add_argument(
+        "--controller", type=_law, required=True, help="an installed law (see: controllers)"
+    )
     s.add_argument(
         "--duration", type=_positive_float, default=None, help="seconds (default: the config's)"
     )
@@ -575,12 +644,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="ros: through the ROS 2 nodes, recorded to MCAP; inprocess: the reference simulation",
     )
     r.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    r.add_argument(
+        "--controllers",
+        type=_laws,
+        default=None,
+        metavar="A,B,...",
+        help="the laws to run, smc and insmc among them (default: every installed law)",
+    )
     r.set_defaults(func=cmd_report)
     u = sub.add_parser(
         "run", help="the distributed run: simulator, one node per module, MCAP recorder"
     )
     u.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
-    u.add_argument("--controller", choices=("insmc", "smc"), required=True)
+    u.add_argument(
+        "--controller", type=_law, required=True, help="an installed law (see: controllers)"
+    )
     u.add_argument(
         "--duration", type=_positive_float, default=None, help="seconds (default: the config's)"
     )
@@ -659,11 +737,22 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=cmd_smc_sweep)
     mc = sub.add_parser(
         "montecarlo",
-        help="SMC and INSMC on plants drawn around the catalogue's true values (in-process)",
+        help="every law (or --controllers) on plants drawn around the catalogue's true values "
+        "(in-process)",
     )
     mc.add_argument("--config", required=True, help="a, b, c3 or a path to an arm description")
     _study_arguments(mc, samples=100)
+    mc.add_argument(
+        "--controllers",
+        type=_laws,
+        default=None,
+        metavar="A,B,...",
+        help="the laws to run on each plant (default: every installed law)",
+    )
     mc.set_defaults(func=cmd_montecarlo)
+    ct = sub.add_parser("controllers", help="list the installed laws and their parameters")
+    ct.add_argument("--markdown", action="store_true", help="the table of docs/parameters.md")
+    ct.set_defaults(func=cmd_controllers)
     swp = sub.add_parser(
         "sweep",
         help="one law's gain over a grid on drawn plants: tracking against chattering and "

@@ -623,6 +623,13 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
         m = _metrics_from_recording(cfg, controller, duration, out, wall, lease.domain_id)
     except ValueError as exc:
         raise RunError(f"incomplete recording {out / 'run.mcap'}: {exc}") from None
+    # a module whose law failed is a fault of the run, as a dead node is (its node lives on)
+    events = [e for ep in m.get("episodes", [m]) for e in ep.get("events", [])]
+    faults += [
+        f"module {e['module']} lost: {e['detail']}"
+        for e in events
+        if e["kind"] == "module_lost" and "controller_failed" in e["detail"]
+    ]
     if faults:
         m["faults"] = faults
     return m
@@ -686,8 +693,7 @@ def _salvage(path: Path) -> None:
         return
     from mcap.reader import make_reader
 
-    from reconfig_insmc.bag.mcap_common import McapIOError, READ_ERRORS
-    from reconfig_insmc.bag.mcap_io import recover_mcap
+    from reconfig_insmc.bag import McapIOError, READ_ERRORS, recover_mcap
 
     try:
         with open(path, "rb") as f:
@@ -784,7 +790,13 @@ def _num(v: str):
         return v
 
 
-def report_ros(out: Path, duration: float, progress=None, mode: str = "lockstep") -> dict:
+def report_ros(
+    out: Path,
+    duration: float,
+    progress=None,
+    mode: str = "lockstep",
+    controllers: tuple[str, ...] | None = None,
+) -> dict:
     """Run the four experiments through the ROS 2 nodes; figures from the MCAP recordings."""
     from reconfig_insmc.analysis.experiments import run_experiments
     from reconfig_insmc.analysis.recordings import arrays_from_mcap
@@ -799,7 +811,7 @@ def report_ros(out: Path, duration: float, progress=None, mode: str = "lockstep"
         arrays, meta, _ = arrays_from_mcap(d / "run.mcap")
         return {"arrays": arrays, "meta": meta, "metrics": metrics}
 
-    summary = run_experiments(out, one)
+    summary = run_experiments(out, one, controllers=controllers)
     reconfiguration_demo(out, duration, progress, mode)
     return summary
 

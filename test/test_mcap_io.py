@@ -1,5 +1,5 @@
 """
-Tests of reconfig_insmc.bag.mcap_io: rosbag2-compatible MCAP recording, reading and recovery.
+Tests of reconfig_insmc.bag: rosbag2-compatible MCAP recording, reading and recovery.
 
 Needs AMENT_PREFIX_PATH pointing at the venv (the .msg files live in <venv>/share/<pkg>/msg).
 """
@@ -38,8 +38,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import ColorRGBA  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from reconfig_insmc.bag import mcap_io  # noqa: E402
-from reconfig_insmc.bag.mcap_io import (  # noqa: E402
+from reconfig_insmc import bag  # noqa: E402
+from reconfig_insmc.bag import (  # noqa: E402
     McapIOError,
     Rosbag2McapWriter,
     message_counts,
@@ -393,6 +393,56 @@ def test_own_readers(recorded):
     assert [m for *_, m in only] == [m for _, _, m in expected["/clock"]]
 
 
+def test_read_messages_in_file_order(tmp_path):
+    """``log_time_order=False`` gives the messages in the order they were written."""
+    with Rosbag2McapWriter(tmp_path / "order") as w:
+        ch = w.add_topic("/j", "sensor_msgs/msg/JointState")
+        written = [5, 1, 4, 2, 3]  # log times out of order, each message names its own
+        for t in written:
+            w.write(ch, serialize_message(JointState(name=[f"m{t}"])), t)
+    in_file = [(t, list(m.name)) for _, _, t, m in read_messages(w.path, log_time_order=False)]
+    assert in_file == [(t, [f"m{t}"]) for t in written]
+    by_time = [t for _, _, t, _ in read_messages(w.path)]
+    assert by_time == sorted(written)
+
+
+def test_the_one_decoder_reads_what_rclpy_serializes():
+    """decode_message and header_stamp_ns against the message rclpy serialized, both orders."""
+    m = JointState(name=["a", "b"], position=[1.5, -2.0], effort=[0.25])
+    m.header.stamp = Time(sec=1_700_000_123, nanosec=456_789)
+    m.header.frame_id = "f"
+    data = serialize_message(m)
+    assert bag.decode_message(data, "sensor_msgs/msg/JointState") == m
+    assert bag.header_stamp_ns(data) == 1_700_000_123 * 1_000_000_000 + 456_789
+    # big-endian CDR (encapsulation 00 00): the stamp is read in that byte order
+    big = b"\x00\x00\x00\x00" + (-3).to_bytes(4, "big", signed=True) + (7).to_bytes(4, "big")
+    assert bag.header_stamp_ns(big) == -3 * 1_000_000_000 + 7
+    with pytest.raises(McapIOError, match="no/msg/Such"):
+        bag.decode_message(data, "no/msg/Such")
+
+
+def test_the_one_decoder_names_the_file_and_topic_of_what_it_cannot_decode(tmp_path):
+    """A channel that is not CDR, and bytes that are not the schema's type, are McapIOErrors."""
+    from mcap.writer import Writer
+
+    file = tmp_path / "odd.mcap"
+    with open(file, "wb") as stream:
+        w = Writer(stream)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("sensor_msgs/msg/JointState", "ros2msg", b"")
+        json_ch = w.register_channel("/json", "json", sid)
+        cut_ch = w.register_channel("/cut", "cdr", sid)
+        w.add_message(cut_ch, 1, serialize_message(JointState(name=["a"]))[:7], 1)
+        w.add_message(json_ch, 2, b"{}", 2)
+        w.finish()
+    with pytest.raises(McapIOError, match=f"{re.escape(str(file))}: topic '/cut': cannot "
+                       "deserialize sensor_msgs/msg/JointState at log time 1 ns"):
+        list(read_messages(file, topics=["/cut"]))
+    with pytest.raises(McapIOError, match=f"{re.escape(str(file))}: topic '/json': cannot "
+                       "deserialize message encoding 'json'"):
+        list(read_messages(file, topics=["/json"]))
+
+
 # ------------------------------------------------------------------------------ schema text
 
 
@@ -445,7 +495,7 @@ def test_schema_text(recorded, msg_type):
     schema = next(s for s in summary.schemas.values() if s.name == msg_type)
     text = schema.data.decode()
     assert text == _independent_definition(msg_type)
-    assert text == mcap_io.message_definition(msg_type)[1]
+    assert text == bag.message_definition(msg_type)[1]
     lines = text.split("\n")
     pkg, _, typ = msg_type.split("/")
     own = (
@@ -633,7 +683,7 @@ _KILL_SCRIPT = r"""
 import sys, time
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from reconfig_insmc.bag.mcap_io import Rosbag2McapWriter
+from reconfig_insmc.bag import Rosbag2McapWriter
 mode = sys.argv[2]
 # "flush": chunks end only on flush(); "auto": tiny chunks (256 B) end by size, no flush()
 w = Rosbag2McapWriter(sys.argv[1], chunk_size=(1 << 30) if mode == "flush" else 256)
@@ -776,7 +826,7 @@ def test_metadata_records_and_custom_data(tmp_path):
 
 
 def test_resolve_input_names_what_is_wrong(tmp_path):
-    from reconfig_insmc.bag.mcap_io import resolve_input, resolve_output
+    from reconfig_insmc.bag import resolve_input, resolve_output
 
     with pytest.raises(McapIOError, match="no such MCAP file"):
         resolve_input(tmp_path / "nope.mcap")
@@ -790,3 +840,14 @@ def test_resolve_input_names_what_is_wrong(tmp_path):
     (tmp_path / "run" / "stray.mcap").write_bytes(b"")
     # metadata.yaml names the recording among several .mcap files
     assert resolve_input(tmp_path / "run") == writer.path
+
+
+def test_importing_the_package_loads_no_rclpy():
+    """``import reconfig_insmc.bag`` loads no rclpy module (its docstring says so)."""
+    code = (
+        "import sys, reconfig_insmc.bag\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy'))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "[]", p.stdout

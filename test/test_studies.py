@@ -134,15 +134,17 @@ def test_sweep_sets_or_scales_the_gain_on_the_drawn_plants(cfg_a):
         assert t.run[5] == values
         f = {"1": 1.0, "2.5": 2.5, "catalogue": 1.0}[t.cells[2]]
         for m0, m in zip(cfg_a.modules, plant.modules):
-            assert m.smc.gain_nm == pytest.approx(m0.smc.gain_nm * f, rel=1e-15)
-            assert m.smc.lam == m0.smc.lam and m.insmc == m0.insmc
+            g, g0 = m.gains["smc"], m0.gains["smc"]
+            assert g["gain_nm"] == pytest.approx(g0["gain_nm"] * f, rel=1e-15)
+            assert g["lambda"] == g0["lambda"] and m.gains["insmc"] == m0.gains["insmc"]
         assert [m.harmonic_drive for m in plant.modules] == [
             m.harmonic_drive for m in drawn.modules]
     study = sweep.SweepSpec.from_arguments([cfg_a], "insmc", gain="vgsta.kappa3", grid=[0.5],
                                            samples=1)
     (t,) = study.study()[1]
-    assert all(m.insmc.vgsta.kappa3 == 0.5 for m in t.run[3].modules)
-    assert all(m.smc == m0.smc for m, m0 in zip(t.run[3].modules, cfg_a.modules))
+    assert all(m.gains["insmc"]["vgsta.kappa3"] == 0.5 for m in t.run[3].modules)
+    pairs = zip(t.run[3].modules, cfg_a.modules)
+    assert all(m.gains["smc"] == m0.gains["smc"] for m, m0 in pairs)
 
 
 def test_records_read_back_as_the_same_row(cfg_a):
@@ -207,11 +209,12 @@ def _data_rows(path: Path) -> int:
 
 
 def test_a_study_killed_midway_keeps_its_runs_and_resume_finishes_it(tmp_path):
-    args = ["--configs", "a", "--samples", "5", "--duration", "2", "--seed", "9", "--jobs", "1"]
+    args = ["--configs", "a", "--samples", "5", "--duration", "2", "--seed", "9", "--jobs", "1",
+            "--laws", "smc", "insmc"]
     whole = _run("compare", tmp_path / "whole", *args)
     assert whole.returncode == 0, whole.stderr
     total = _data_rows(tmp_path / "whole" / "runs.csv")
-    assert total == 6 * len(studies.available_laws())
+    assert total == 6 * 2
 
     out = tmp_path / "cut"
     cmd = [sys.executable, "-m", "reconfig_insmc.cli", "compare", *args, "--out", str(out)]
@@ -251,7 +254,9 @@ def test_a_study_killed_midway_keeps_its_runs_and_resume_finishes_it(tmp_path):
 
 
 def test_montecarlo_runs_on_the_engine_and_resumes(tmp_path, cfg_a):
-    res = mc.run_montecarlo(cfg_a, 2, seed=1, jobs=1, duration=0.05, out=tmp_path)
+    two = ("smc", "insmc")
+    res = mc.run_montecarlo(cfg_a, 2, seed=1, jobs=1, duration=0.05, out=tmp_path,
+                            controllers=two)
     text = (tmp_path / "runs.csv").read_text()
     lines = text.splitlines()
     assert json.loads(lines[0].split(" ", 2)[2])["study"] == "montecarlo"
@@ -259,7 +264,8 @@ def test_montecarlo_runs_on_the_engine_and_resumes(tmp_path, cfg_a):
     (tmp_path / "runs.csv").write_text("\n".join(lines[:3]) + "\n")  # one run kept
     calls = []
     again = mc.run_montecarlo(cfg_a, 2, seed=1, jobs=1, duration=0.05, out=tmp_path,
-                              resume=True, progress=lambda *a: calls.append(a[:2]))
+                              resume=True, progress=lambda *a: calls.append(a[:2]),
+                              controllers=two)
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert again["records"] == res["records"] and again["summary"] == res["summary"]
 
@@ -349,7 +355,8 @@ def test_a_samples_seed_is_the_spawned_child_of_its_index():
 
 
 def test_ctrl_c_stops_the_pool_and_keeps_the_finished_runs(tmp_path):
-    args = ["--configs", "a", "--samples", "6", "--duration", "5", "--jobs", "2"]
+    args = ["--configs", "a", "--samples", "6", "--duration", "5", "--jobs", "2", "--laws",
+            "smc", "insmc"]
     cmd = [sys.executable, "-m", "reconfig_insmc.cli", "compare", *args, "--out", str(tmp_path)]
     proc = subprocess.Popen(  # SIGINT as a terminal's Ctrl-C gives it (not ignored)
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -1,5 +1,5 @@
 """
-Monte-Carlo robustness: SMC and INSMC on plants drawn around the catalogue's true values.
+Monte-Carlo robustness: the laws on plants drawn around the catalogue's true values.
 
 Each sample draws the TRUE plant parameters of every module (docs/parameters.md, "Monte-Carlo
 distributions"): x = x_true (1 + F u) with u uniform on [-1, 1], independently per module and
@@ -28,8 +28,9 @@ from typing import Callable
 import numpy as np
 
 from reconfig_insmc.analysis import studies
-from reconfig_insmc.analysis.experiments import EXPERIMENT_CONTROLLERS, metrics_for
+from reconfig_insmc.analysis.experiments import experiment_controllers, metrics_for
 from reconfig_insmc.core.config import ArmConfig, inertia_problem, ModuleSpec
+from reconfig_insmc.core.registry import law_names
 from reconfig_insmc.core.simulation import SERIES, simulate
 
 SUMMARY_FORMAT = "reconfig_insmc.montecarlo/1"
@@ -232,12 +233,13 @@ def run_montecarlo(
     jobs: int | None = None,
     duration: float | None = None,
     progress: Callable[[int, int, float], None] | None = None,
+    controllers: tuple[str, ...] | None = None,
     scheduler: str | None = None,
     out: Path | None = None,
     resume: bool = False,
 ) -> dict:
     """
-    Run SMC and INSMC on each of ``samples`` drawn plants, on the study engine.
+    Run each law of ``controllers`` (default: every installed law) on ``samples`` drawn plants.
 
     Returns {"rows", "records", "spec", "summary", "cfg", "wall_time_s", "cpu_time_s",
     "sim_s", "jobs", "where"}; the rows are sorted by sample and controller (``cpu_time_s``:
@@ -247,6 +249,13 @@ def run_montecarlo(
     ``out/runs.csv`` as it finishes; ``resume`` runs only those not there yet.
     """
     check_draws(samples, spread, seed)
+    laws = tuple(controllers) if controllers else experiment_controllers()
+    unknown = [c for c in laws if c not in law_names()]
+    if unknown or len(set(laws)) != len(laws):
+        raise MonteCarloError(
+            f"controllers must be distinct installed laws ({', '.join(law_names())}), "
+            f"got {', '.join(laws)}"
+        )
     duration = cfg.simulation.duration if duration is None else float(duration)
     jobs = studies.default_jobs() if jobs is None else int(jobs)
     spec = studies.StudySpec(
@@ -258,7 +267,7 @@ def run_montecarlo(
             "spread": spread,
             "seed": seed,
             "duration_s": duration,
-            "controllers": list(EXPERIMENT_CONTROLLERS),
+            "controllers": list(laws),
         },
         key_columns=("sample", "controller"),
         param_columns=param_columns([cfg]),
@@ -270,7 +279,7 @@ def run_montecarlo(
         plant, params = draw_plant(cfg, s, spread)
         tasks += [
             studies.Task((i, c), (i, c, s, plant, duration, params))
-            for c in EXPERIMENT_CONTROLLERS
+            for c in laws
         ]
     cpu0 = _cpu_time()
     res = studies.run_study(
@@ -279,7 +288,7 @@ def run_montecarlo(
         progress=progress,
     )
     summary = summarize(cfg, res.rows, samples=samples, spread=spread, seed=seed,
-                        duration=duration)
+                        duration=duration, laws=laws)
     return {
         "rows": res.rows,
         "records": res.records,
@@ -306,22 +315,25 @@ def quantiles(values: list[float]) -> dict:
     }
 
 
-def metric_names(rows: list[dict], cfg: ArmConfig | None = None) -> list[str]:
+def metric_names(
+    rows: list[dict], cfg: ArmConfig | None = None, law: str = "smc"
+) -> list[str]:
     """
     Return every metric column, in first-seen order.
 
     With ``cfg``, the columns of the metrics of two control steps of it come first, so that the
     columns are the same when every run aborted.
     """
-    names = list(_template_names(cfg)) if cfg is not None else []
+    names = list(_template_names(cfg, law)) if cfg is not None else []
     return list(dict.fromkeys(names + [k for r in rows for k in r["metrics"]]))
 
 
-def _template_names(cfg: ArmConfig) -> list[str]:
+def _template_names(cfg: ArmConfig, law: str = "smc") -> list[str]:
     """
     Return the metric columns of a run of ``cfg``: those of the metrics of two steps of zeros.
 
-    The names depend on the arm only (its joints), not on the law or the plant's numbers.
+    The names depend on the arm only (its joints), not on the law (``law`` names the document's
+    controller) or the plant's numbers.
     """
     h = cfg.simulation.control_period
     arrays = {
@@ -330,23 +342,32 @@ def _template_names(cfg: ArmConfig) -> list[str]:
     }
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
-        return list(flatten_metrics(metrics_for(cfg, "smc", arrays, [], 2 * h)))
+        return list(flatten_metrics(metrics_for(cfg, law, arrays, [], 2 * h)))
 
 
 def summarize(
-    cfg: ArmConfig, rows: list[dict], *, samples: int, spread: float, seed: int, duration: float
+    cfg: ArmConfig,
+    rows: list[dict],
+    *,
+    samples: int,
+    spread: float,
+    seed: int,
+    duration: float,
+    laws: tuple[str, ...] | None = None,
 ) -> dict:
     """
     Build the summary.json document: no wall times, no timestamps, only what the seed decides.
 
     ``paired.insmc_better_fraction[metric]``: over the samples where at least one controller
     completed the run, the fraction where INSMC's |value| is strictly lower than SMC's, a
-    completed run counting as better than an aborted one.
+    completed run counting as better than an aborted one (the paper's comparison: when both
+    ran). ``laws``: the laws in the rows, in their order (default: as they first appear).
     """
-    names = metric_names(rows, cfg)
+    laws = tuple(laws) if laws else tuple(dict.fromkeys(r["controller"] for r in rows))
+    names = metric_names(rows, cfg, laws[0] if laws else "smc")
     by = {(r["sample"], r["controller"]): r for r in rows}
     controllers = {}
-    for c in EXPERIMENT_CONTROLLERS:
+    for c in laws:
         mine = [r for r in rows if r["controller"] == c]
         aborted: dict = {}
         events: dict = {}
@@ -368,7 +389,7 @@ def summarize(
     better = {k: 0 for k in names}
     compared = {k: 0 for k in names}
     counted = 0
-    for i in range(samples):
+    for i in range(samples if {"smc", "insmc"} <= set(laws) else 0):
         sm, ins = by[(i, "smc")]["metrics"], by[(i, "insmc")]["metrics"]
         if by[(i, "smc")]["aborted"] and by[(i, "insmc")]["aborted"]:
             continue
@@ -437,8 +458,10 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    color = {"smc": "tab:red", "insmc": "tab:blue"}
-    label = {"smc": "SMC", "insmc": "INSMC"}
+    laws = list(summary["controllers"])
+    palette = ("tab:red", "tab:green", "tab:purple", "tab:blue", "tab:orange", "tab:brown")
+    color = {c: palette[i % len(palette)] for i, c in enumerate(laws)}
+    label = {c: c.upper() for c in laws}
     joints = summary["joints"]
     panels = [
         ("end-effector RMS error (mm)", [("", "end_effector.rms_error_m")], 1e3),
@@ -457,13 +480,13 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
     for ax, (title, groups, scale) in zip(axes, panels):
         ticks, ticklabels, notes, drawn = [], [], [], []
         for g, (gname, key) in enumerate(groups):
-            for c_i, c in enumerate(EXPERIMENT_CONTROLLERS):
+            for c_i, c in enumerate(laws):
                 vals = [
                     r["metrics"][key] * scale
                     for r in rows
                     if r["controller"] == c and key in r["metrics"]
                 ]
-                x = 3 * g + c_i
+                x = (len(laws) + 1) * g + c_i
                 drawn += vals
                 if vals:
                     ax.boxplot(
@@ -490,7 +513,7 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
             if f is not None:
                 notes.append((gname + ": " if gname else "") + f"{100 * f:.0f} %")
         ax.set_xticks(ticks, ticklabels, fontsize=8)
-        ax.set_xlim(-0.8, 3 * len(groups) - 1.2)
+        ax.set_xlim(-0.8, (len(laws) + 1) * len(groups) - 1.2)
         if drawn and min(drawn) > 0 and max(drawn) > 20 * min(drawn):
             ax.set_yscale("log")
             plain = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}")
@@ -503,7 +526,7 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
             ax.set_xlabel("INSMC lower on the same plant: " + ", ".join(notes), fontsize=9)
     ctrl = summary["controllers"]
     aborted = ", ".join(
-        f"{label[c]} {ctrl[c]['runs'] - ctrl[c]['completed']}" for c in EXPERIMENT_CONTROLLERS
+        f"{label[c]} {ctrl[c]['runs'] - ctrl[c]['completed']}" for c in laws
     )
     fig.suptitle(
         f"Configuration {summary['config']}: {summary['samples']} plants drawn "
@@ -524,17 +547,18 @@ def format_summary(result: dict) -> str:
     keys = ["end_effector.rms_error_m"]
     keys += [f"joints.{j}.torque_tv_nm_per_s" for j in s["joints"]]
     keys += ["constraint.force_rms_n"]
+    laws = list(s["controllers"])
     lines = [
-        f"configuration {s['config']}: {s['samples']} samples x 2 controllers, spread "
+        f"configuration {s['config']}: {s['samples']} samples x {len(laws)} controllers, spread "
         f"{s['spread']:g}, seed {s['seed']}, {s['duration_s']:g} s each"
     ]
-    for c in EXPERIMENT_CONTROLLERS:
+    for c in laws:
         cs = s["controllers"][c]
         ab = ", ".join(f"{k} x{v}" for k, v in cs["aborted"].items()) or "none"
         lines.append(f"  {c.upper()}: {cs['completed']}/{cs['runs']} completed (aborted: {ab})")
     for k in keys:
         parts = []
-        for c in EXPERIMENT_CONTROLLERS:
+        for c in laws:
             q = s["controllers"][c]["metrics"].get(k)
             if q and q["median"] is not None:
                 parts.append(f"{c.upper()} {q['median']:.3g} [{q['p5']:.3g}, {q['p95']:.3g}]")

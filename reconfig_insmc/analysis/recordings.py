@@ -12,33 +12,27 @@ the MCAP metadata record ``reconfig_insmc.run``.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-from mcap.reader import make_reader
 import numpy as np
 
-from reconfig_insmc.bag.mcap_common import (
-    MESSAGE_ENCODING,
-    PathLike,
-    READ_ERRORS,
-    resolve_input,
-    unreadable,
-)
-from reconfig_insmc.bag.msg_types import message_class
-from reconfig_insmc.bag.reader import read_messages
-from reconfig_insmc.bag.run_meta import json_of, read_run_meta
+from reconfig_insmc.bag import json_of, PathLike, read_messages, read_run_meta, resolve_input
 from reconfig_insmc.core import linalg
+from reconfig_insmc.core.config import ramped_sine
 from reconfig_insmc.core.interfaces import (
     CONSTRAINT_FORCE,
     EE_ACTUAL,
     EE_DESIRED,
+    interface_version,
     JOINT_STATES,
     module_topics,
     RUN_META_RECORD,
     RUN_STATUS,
     stamp_to_ns,
 )
+from reconfig_insmc.core.metrics import compute_metrics
 
 __all__ = [
     "arrays_from_mcap",
@@ -214,8 +208,6 @@ def _reference_row(msg):
 
 def _chunked(meta: Dict[str, Any]) -> bool:
     """Tell whether the run's references went ahead in chunks (interface version 2 on)."""
-    from reconfig_insmc.core.interfaces import interface_version
-
     return interface_version(meta) >= 2
 
 
@@ -275,8 +267,6 @@ def _read_series(
     The stamps and value rows of the topics the arrays are made of (the modules ``joints`` and
     the plant's outputs).
     """
-    from rclpy.serialization import deserialize_message
-
     extract = {}
     for j in joints:
         extract[module_topics(j)["state"]] = _state_row
@@ -288,41 +278,27 @@ def _read_series(
     series = {topic: _Series(topic) for topic in extract}
     starts: Dict[str, int] = {}  # reference topic -> episode start of its latest chunk
     last_status = None
-    try:
-        with open(file, "rb") as stream:
-            reader = make_reader(stream)
-            classes: Dict[int, Any] = {}
-            wanted = list(extract) + [RUN_STATUS]
-            for schema, channel, message in reader.iter_messages(
-                topics=wanted, log_time_order=False
-            ):
-                cls = classes.get(channel.id)
-                if cls is None:
-                    if schema is None or channel.message_encoding != MESSAGE_ENCODING:
-                        raise ValueError(
-                            f"{file}: topic {channel.topic}: not CDR-encoded ROS 2 messages"
-                        )
-                    cls = classes[channel.id] = message_class(schema.name)
-                msg = deserialize_message(message.data, cls)
-                if channel.topic == RUN_STATUS:
-                    last_status = msg
-                    continue
-                s = series[channel.topic]
-                try:
-                    if chunked and extract[channel.topic] is _reference_row:
-                        _add_chunk(s, msg, starts)
-                        continue
-                    row = extract[channel.topic](msg)
-                except (IndexError, AttributeError) as exc:
-                    raise ValueError(
-                        f"{file}: topic {channel.topic}: message stamped "
-                        f"{_stamp_ns(msg)} ns lacks a field of docs/interfaces.md "
-                        f"({exc})"
-                    ) from None
-                s.stamps.append(_stamp_ns(msg))
-                s.rows.append(row)
-    except READ_ERRORS as exc:
-        raise ValueError(unreadable(file, exc)) from None
+    # decoded the one way recordings are (reconfig_insmc.bag.read_messages), in file order
+    for topic, _type, _log_time, msg in read_messages(
+        file, list(extract) + [RUN_STATUS], log_time_order=False
+    ):
+        if topic == RUN_STATUS:
+            last_status = msg
+            continue
+        s = series[topic]
+        try:
+            if chunked and extract[topic] is _reference_row:
+                _add_chunk(s, msg, starts)
+                continue
+            row = extract[topic](msg)
+        except (IndexError, AttributeError) as exc:
+            raise ValueError(
+                f"{file}: topic {topic}: message stamped "
+                f"{_stamp_ns(msg)} ns lacks a field of docs/interfaces.md "
+                f"({exc})"
+            ) from None
+        s.stamps.append(_stamp_ns(msg))
+        s.rows.append(row)
     return series, last_status
 
 
@@ -469,8 +445,6 @@ def _assemble(
 
 
 def _wall(c: Dict[str, Any], t: np.ndarray) -> np.ndarray:
-    from reconfig_insmc.core.config import ramped_sine
-
     args = [float(c[k]) for k in CONSTRAINT_KEYS]
     return np.array([ramped_sine(float(tk), *args)[0] for tk in t])
 
@@ -495,8 +469,6 @@ def metrics_from_recording(
     arrays: Dict[str, np.ndarray], meta: Dict[str, Any], events: List[Dict[str, Any]]
 ) -> Dict[str, Any]:
     """Return the metrics.json document of a recorded run (as ``experiments.metrics_for``)."""
-    from reconfig_insmc.core.metrics import compute_metrics
-
     return compute_metrics(
         arrays,
         config=str(meta["config"]),
@@ -516,13 +488,14 @@ def plot_mcap(path: PathLike, out_dir: PathLike) -> Dict[str, Any]:
 
     Returns the metrics. Raises ``ValueError`` (see :func:`arrays_from_mcap`).
     """
-    from reconfig_insmc.analysis.plotting import CTRL_LABEL, constraint_figure, error_torque_figure
+    # matplotlib takes ~0.6 s to import; only the figures need it
+    from reconfig_insmc.analysis.plotting import constraint_figure, error_torque_figure
 
     arrays, meta, events = arrays_from_mcap(path)
-    if str(meta["controller"]) not in CTRL_LABEL:
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", str(meta["controller"])):
         raise ValueError(
             f"{resolve_input(path)}: run description: controller {meta['controller']!r} is "
-            f"not one of {', '.join(CTRL_LABEL)}"
+            "not the name of a law"
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

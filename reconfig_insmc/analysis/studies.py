@@ -54,9 +54,9 @@ class StudyError(ValueError):
 
 def available_laws() -> tuple[str, ...]:
     """Return the names of the control laws a study can run (the one list of them)."""
-    from reconfig_insmc.core.controllers import CONTROLLERS
+    from reconfig_insmc.core.registry import law_names
 
-    return tuple(CONTROLLERS)
+    return tuple(law_names())
 
 
 def config_digest(cfg) -> str:

@@ -37,61 +37,49 @@ PANELS = (
 
 
 # --------------------------------------------------------------------------- gains
-def law_gains(module, law: str):
-    """Return the gains (a frozen dataclass) of ``law`` on ``module``: where a law keeps them."""
-    g = getattr(module, law, None)
-    if g is None or not dataclasses.is_dataclass(g):
+def law_gains(module, law: str) -> dict:
+    """Return the gains of ``law`` on ``module``: {dotted parameter name: value}."""
+    g = module.gains.get(law)
+    if g is None:
         raise studies.StudyError(f"law {law!r} has no gains on module {module.name}")
     return g
 
 
-def _get(gains, name: str):
-    obj = gains
-    for part in name.split("."):
-        fields = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else ()
-        if part not in fields:
-            raise KeyError(part)
-        obj = getattr(obj, part)
-    return obj
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _set(gains, name: str, value):
-    head, _, rest = name.partition(".")
-    if rest:
-        return dataclasses.replace(gains, **{head: _set(getattr(gains, head), rest, value)})
-    return dataclasses.replace(gains, **{head: value})
-
-
-def gain_names(gains, prefix: str = "") -> list[str]:
-    """Return the numeric gains of ``gains`` (nested ones as ``outer.inner``)."""
-    out = []
-    for f in dataclasses.fields(gains):
-        v = getattr(gains, f.name)
-        if dataclasses.is_dataclass(v):
-            out += gain_names(v, prefix + f.name + ".")
-        elif isinstance(v, (int, float, tuple)) and not isinstance(v, bool):
-            out.append(prefix + f.name)
-    return out
+def gain_names(gains: dict) -> list[str]:
+    """Return the numeric gains of ``gains`` (numbers, or sequences of numbers)."""
+    return [k for k, v in gains.items()
+            if _number(v) or (isinstance(v, (tuple, list)) and v and all(map(_number, v)))]
 
 
 def with_gains(cfg, law: str, names, value: float, scale: bool):
     """
     Return ``cfg`` with the gains ``names`` of ``law`` set to ``value`` on every module.
 
-    With ``scale``, each is multiplied by ``value`` instead (a tuple-valued gain element by
-    element).
+    With ``scale``, each is multiplied by ``value`` instead (a sequence element by element).
+    The gains are validated by the law (``registry.check_law_gains``).
     """
+    from reconfig_insmc.core.registry import GainError, check_law_gains
+
     mods = []
     for m in cfg.modules:
-        g = law_gains(m, law)
+        g = dict(law_gains(m, law))
         for name in names:
-            old = _get(g, name)
+            old = g[name]
             if scale:
-                new = tuple(x * value for x in old) if isinstance(old, tuple) else old * value
+                g[name] = (type(old)(x * value for x in old) if isinstance(old, (tuple, list))
+                           else old * value)
             else:
-                new = value
-            g = _set(g, name, new)
-        mods.append(dataclasses.replace(m, **{law: g}))
+                g[name] = value
+        try:
+            g = check_law_gains(law, g)
+        except GainError as exc:
+            raise studies.StudyError(f"{law} gains {', '.join(names)} at {value:g}: {exc}") \
+                from None
+        mods.append(dataclasses.replace(m, gains={**m.gains, law: g}))
     return dataclasses.replace(cfg, modules=tuple(mods))
 
 
@@ -167,16 +155,15 @@ class SweepSpec:
         names = (gain,) if gain is not None else tuple(dict.fromkeys(scale))
         g0 = law_gains(cfgs[0].modules[0], law)
         for name in names:
-            try:
-                v = _get(g0, name)
-            except KeyError:
+            if name not in g0:
                 raise studies.StudyError(
                     f"law {law!r} has no gain {name!r}; its gains are "
                     f"{', '.join(gain_names(g0))}"
-                ) from None
-            if not isinstance(v, (int, float, tuple)) or isinstance(v, bool):
+                )
+            v = g0[name]
+            if name not in gain_names(g0):
                 raise studies.StudyError(f"{law} gain {name!r} is not a number")
-            if isinstance(v, tuple) and gain is not None:
+            if not _number(v) and gain is not None:
                 raise studies.StudyError(
                     f"{law} gain {name!r} has {len(v)} values: sweep it with --scale"
                 )
