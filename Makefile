@@ -1,6 +1,7 @@
 # Two commands do all the set-up on a fresh machine:
 #   make experiments   -> the paper's four experiments, figures and metrics in results/, the
-#                         Monte-Carlo, the leaderboard (compare) and the SMC gain trade-off (sweep)
+#                         leaderboard over drawn plants (compare), the SMC gain trade-off (sweep)
+#                         and docs/results.md
 #   make test          -> the test suite
 # Both create the virtual environment .venv from requirements.txt + constraints.txt first.
 PYTHON ?= python3
@@ -35,9 +36,9 @@ $(STAMP): requirements.txt constraints.txt setup.py package.xml
 
 experiments: $(STAMP)
 	$(BIN)/reconfig-insmc report --out $(OUT)
-	for c in a b; do $(BIN)/reconfig-insmc montecarlo --config $$c --samples 30 --duration 10 --seed 0 --out $(OUT)/montecarlo_$$c || exit 1; done
 	$(BIN)/reconfig-insmc compare --configs a b --samples 30 --duration 10 --seed 0 --out $(OUT)/compare
 	$(BIN)/reconfig-insmc sweep --configs a --law smc --scale gain_nm --grid 1 1.5 2 3 --others insmc --samples 30 --duration 10 --seed 0 --out $(OUT)/sweep_smc
+	$(BIN)/python -m reconfig_insmc.analysis.results_doc $(OUT) docs/results.md
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test

@@ -160,7 +160,6 @@ def _fresh_law_commands(bag, module: str, k0: int, held: float, steps: int) -> l
     """Return the commands of the module's law started afresh at step k0 on the recorded data."""
     from reconfig_insmc.core.controllers import JointReference, ModuleMeasurement
     from reconfig_insmc.core.module_params import controller_from_parameters
-    from reconfig_insmc.ros.module_controller import _takes_held_torque
 
     params, states, refs = None, {}, {}
     topics = [interfaces.MODULES, f"/{module}/state", f"/{module}/reference"]
@@ -184,7 +183,7 @@ def _fresh_law_commands(bag, module: str, k0: int, held: float, steps: int) -> l
         m = states[k * 1_000_000]
         meas = ModuleMeasurement(m.position[0], m.velocity[0], m.position[1], m.velocity[1])
         ref = JointReference(*refs[k * 1_000_000])
-        if k == k0 and _takes_held_torque(ctl):
+        if k == k0:  # every law of the interface takes the held torque (a bumpless restart)
             ctl.reset(meas, ref, k * 1e-3, held_torque=held)
         out.append(ctl.step(meas, ref, k * 1e-3))
     return out
