@@ -7,34 +7,63 @@ in a ROS domain of their own (a free ``ROS_DOMAIN_ID``, held by a lock file for 
 ``DIR/run.mcap`` (+ ``metadata.yaml``) and ``DIR/metrics.json`` computed from the recording,
 and stops every process it started, by PID. A node that fails to start or dies is named, and
 the run exits non-zero; the recording is closed (or recovered) so it stays readable.
+
+Its parts, a file each: which nodes the run starts, with which parameters and metadata
+(:mod:`reconfig_insmc.run_description`, the plan the launch files use too), the schedule of
+episodes (:mod:`reconfig_insmc.schedule`), the process supervisor
+(:mod:`reconfig_insmc.supervisor`) and the metrics from the recording
+(:mod:`reconfig_insmc.run_results`). Here: the run itself, which waits for the nodes and
+re-assembles the arm at the scheduled pauses. Their public names are importable from here too.
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
-import math
-import os
 import queue
-import shlex
+import shutil
 import signal
-import subprocess
 import sys
-import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-import yaml
+from reconfig_insmc.analysis.experiments import run_experiments
+from reconfig_insmc.analysis.recordings import arrays_from_mcap
+from reconfig_insmc.core.config import load_arm_config
+from reconfig_insmc.run_description import (
+    arm_plan,
+    host_plan,
+    host_schedule,
+    module_node,
+    params_file,
+    run_meta_for,
+    write_module_params,
+)
+from reconfig_insmc.run_results import metrics_from_recording, salvage
+from reconfig_insmc.schedule import Change, module_changes, parse_schedule, ScheduleError
+from reconfig_insmc.supervisor import (
+    describe_exit,
+    DOMAIN_RANGE,
+    DomainLease,
+    LOCK_DIR,
+    log_tail,
+    Proc,
+    raise_stopped,
+    ros_environment,
+    RunError,
+    Stopped,
+    Supervisor,
+)
 
-from reconfig_insmc.core import interfaces
-from reconfig_insmc.core.config import ArmConfig, load_arm_config
-
-DOMAIN_RANGE = range(1, 101)  # ROS_DOMAIN_ID values the runner hands out
-LOCK_DIR = Path(tempfile.gettempdir()) / "reconfig_insmc_domains"
-
+#: the public names of the runner, of its parts too (``from reconfig_insmc.runner import X``)
+__all__ = [
+    "Change", "DOMAIN_RANGE", "DomainLease", "EXIT_DEGRADED", "LOCK_DIR", "PROCESSES", "Proc",
+    "Progress", "RunError", "SIM_DONE", "ScheduleError", "Stopped", "Supervisor",
+    "module_changes", "params_file", "parse_schedule", "reconfiguration_demo", "report_ros",
+    "ros_environment", "run", "run_meta_for", "write_module_params",
+]
 
 #: the simulator's exit codes of a run that went to its end: 0, and 3 (``degraded``: a module
 #: was lost and never rejoined; ``reconfig_insmc.ros.common.EXIT_DEGRADED``)
@@ -44,249 +73,6 @@ EXIT_DEGRADED = 3
 
 #: how the nodes of a run are spread over processes (``run(processes=...)``)
 PROCESSES = ("per-node", "one")
-
-
-class RunError(RuntimeError):
-    """The distributed run failed: the message names the process and the reason."""
-
-
-# --------------------------------------------------------------------------- domain ids
-class DomainLease:
-    """Exclusive use of a ROS_DOMAIN_ID on this machine, through an flock'ed file."""
-
-    def __init__(self, domain_id: int | None = None):
-        LOCK_DIR.mkdir(parents=True, exist_ok=True)
-        ids = [domain_id] if domain_id is not None else list(DOMAIN_RANGE)
-        if domain_id is not None and not 0 <= domain_id <= 232:
-            raise RunError(f"--domain-id must be in 0..232, got {domain_id}")
-        for i in ids:
-            fd = os.open(LOCK_DIR / f"{i}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                continue
-            self.domain_id, self._fd = i, fd
-            return
-        raise RunError(
-            f"ROS_DOMAIN_ID {domain_id} is in use by another run"
-            if domain_id is not None
-            else "no free ROS_DOMAIN_ID in 1..100"
-        )
-
-    def release(self) -> None:
-        if getattr(self, "_fd", None) is not None:
-            os.close(self._fd)
-            self._fd = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.release()
-
-
-def ros_environment(domain_id: int) -> dict:
-    """
-    Return the environment of every process of a run: own domain, localhost-only discovery.
-
-    ``ROS_STATIC_PEERS`` stays: with it, the runner's nodes also find the nodes started by hand
-    on the hosts it names (docs/interfaces.md, "Several hosts").
-    """
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    prefix = sys.prefix
-    amt = env.get("AMENT_PREFIX_PATH", "")
-    if prefix not in amt.split(os.pathsep):
-        env["AMENT_PREFIX_PATH"] = prefix + (os.pathsep + amt if amt else "")
-    env["PYTHONUNBUFFERED"] = "1"
-    from reconfig_insmc.core.interfaces import SUPERVISOR_ENV
-
-    env[SUPERVISOR_ENV] = str(os.getpid())
-    return env
-
-
-class Stopped(KeyboardInterrupt):
-    """The runner was asked to stop (SIGINT, SIGTERM, SIGHUP)."""
-
-
-def _raise_stopped(signum, _frame):
-    raise Stopped(signal.Signals(signum).name)
-
-
-# --------------------------------------------------------------------------- parameters
-def write_module_params(
-    cfg: ArmConfig, controller: str, path: Path, only: str | None = None
-) -> None:
-    """
-    Write the ROS parameter file with one section per module node (``/<module>/controller``).
-
-    With ``only``, just that module's section (what the runner gives each module: nothing of the
-    others).
-    """
-    from reconfig_insmc.launch_plan import module_params_doc
-
-    doc = module_params_doc(cfg, controller, only)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(
-        "# generated by reconfig-insmc run: each module's nominal model and gains\n"
-        + yaml.safe_dump(doc, sort_keys=False)
-    )
-
-
-def run_meta_for(cfg: ArmConfig, controller: str, duration: float, mode: str) -> dict:
-    from reconfig_insmc.analysis.experiments import run_meta
-
-    from reconfig_insmc.core.interfaces import INTERFACE_VERSION, INTERFACE_VERSION_KEY
-
-    meta = run_meta(cfg, controller, duration, "ros")
-    c = cfg.constraint
-    meta.update(
-        {
-            INTERFACE_VERSION_KEY: INTERFACE_VERSION,
-            "mode": mode,
-            "constraint": {
-                "offset": c.offset,
-                "amplitude": c.amplitude,
-                "omega": c.omega,
-                "phase": c.phase,
-                "ramp": c.ramp,
-            },
-        }
-    )
-    return meta
-
-
-# --------------------------------------------------------------------------- processes
-@dataclass
-class Proc:
-    label: str
-    role: str
-    popen: subprocess.Popen
-    log: Path
-    expected_exit: bool = False
-    threads: list = field(default_factory=list)
-
-    @property
-    def pid(self) -> int:
-        return self.popen.pid
-
-
-def _describe_exit(code: int) -> str:
-    if code < 0:
-        try:
-            return f"was killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"was killed by signal {-code}"
-    return f"exited with code {code}"
-
-
-def _tail(path: Path, lines: int = 6) -> str:
-    try:
-        text = path.read_text(errors="replace").strip().splitlines()
-    except OSError:
-        return ""
-    return "\n".join("    " + s for s in text[-lines:])
-
-
-class Supervisor:
-    """Starts the run's processes and stops every one of them, by PID."""
-
-    def __init__(self, env: dict, logdir: Path):
-        self.env, self.logdir = env, logdir
-        self.procs: list[Proc] = []
-        logdir.mkdir(parents=True, exist_ok=True)
-
-    def start(
-        self,
-        label: str,
-        role: str,
-        module: str,
-        ros_args: list[str],
-        on_line: Callable[[str], None] | None = None,
-        target: list[str] | None = None,
-        extra_env: dict | None = None,
-    ) -> Proc:
-        """
-        Start node ``module`` (``python -P -m reconfig_insmc.ros.<module> --ros-args ...``).
-
-        Its output goes to ``logs/<label>.log``; ``target`` replaces the ``-m ...`` part
-        (benchmarks run nodes under cProfile), ``extra_env`` adds variables.
-        """
-        target = target or ["-m", f"reconfig_insmc.ros.{module}"]
-        # -P: "-m" would put the working directory first on sys.path, so that a checkout there
-        # (another version of this package) would run the nodes instead of this runner's own
-        safe = ["-P"] if target[0] == "-m" and sys.version_info >= (3, 11) else []
-        cmd = [sys.executable, *safe, *target, "--ros-args", *ros_args]
-        env = {**self.env, **(extra_env or {})}
-        log = self.logdir / f"{label}.log"
-        fh = open(log, "w")
-        fh.write("$ " + shlex.join(cmd) + "\n")  # a line that works pasted into a shell
-        fh.flush()
-        try:
-            p = subprocess.Popen(
-                cmd,
-                env=env,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                text=True,
-                bufsize=1,
-                start_new_session=True,
-            )
-        except OSError as exc:
-            fh.close()
-            raise RunError(f"cannot start {label}: {exc}") from None
-        proc = Proc(label, role, p, log)
-
-        def pump():
-            with fh:
-                for line in p.stdout:
-                    if on_line is not None and line.startswith(("progress ", "paused ")):
-                        on_line(line)
-                        continue
-                    fh.write(line)
-                    fh.flush()
-
-        th = threading.Thread(target=pump, daemon=True)
-        th.start()
-        proc.threads.append(th)
-        self.procs.append(proc)
-        return proc
-
-    def first_failure(self) -> Proc | None:
-        for p in self.procs:
-            code = p.popen.poll()
-            if code is not None and (code != 0 or not p.expected_exit):
-                return p
-        return None
-
-    def stop(self, proc: Proc, grace: float = 5.0) -> None:
-        """SIGINT, then SIGTERM, then SIGKILL, to the process (by PID) and its group."""
-        p = proc.popen
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            if p.poll() is not None:
-                break
-            try:
-                os.kill(p.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                p.wait(timeout=wait)
-            except subprocess.TimeoutExpired:
-                continue
-        try:  # anything the node left behind in its session
-            os.killpg(p.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        for th in proc.threads:
-            th.join(timeout=1.0)
-
-    def stop_all(self) -> None:
-        for p in reversed(self.procs):
-            self.stop(p)
 
 
 # --------------------------------------------------------------------------- a run
@@ -318,86 +104,6 @@ class Progress:
     def done(self) -> None:
         if self.tty:
             self.stream.write("\n")
-
-
-# --------------------------------------------------------------------------- schedules
-@dataclass(frozen=True)
-class Change:
-    """At sim time ``t`` (s), the arm is re-assembled as ``cfg``."""
-
-    t: float
-    cfg: ArmConfig
-
-
-def parse_schedule(text: str, first: ArmConfig, duration: float) -> list[Change]:
-    """``"4:c3,8:a"`` -> changes at 4 s (to C3) and 8 s (back to A). Raises ScheduleError."""
-    from reconfig_insmc.core.config import ConfigError
-
-    changes: list[Change] = []
-    if not text.strip():
-        return changes
-    prev_t, prev_cfg = 0.0, first
-    for item in text.split(","):
-        t_text, sep, name = item.strip().partition(":")
-        if not sep or not name.strip():
-            raise ScheduleError(
-                f"schedule entry {item.strip()!r}: expected TIME:CONFIG, like 4:c3"
-            )
-        try:
-            t = float(t_text)
-        except ValueError:
-            raise ScheduleError(
-                f"schedule entry {item.strip()!r}: {t_text!r} is not a time in seconds"
-            ) from None
-        if not (math.isfinite(t) and prev_t < t < duration):
-            raise ScheduleError(
-                f"schedule entry {item.strip()!r}: times must increase and lie inside the run "
-                f"(0, {duration:g}) s"
-            )
-        try:
-            cfg = load_arm_config(name.strip())
-        except ConfigError as exc:
-            raise ScheduleError(f"schedule entry {item.strip()!r}: {exc}") from None
-        if cfg.simulation.control_period != first.simulation.control_period:
-            raise ScheduleError(
-                f"schedule entry {item.strip()!r}: control period "
-                f"{cfg.simulation.control_period:g} s differs from the run's "
-                f"{first.simulation.control_period:g} s"
-            )
-        if cfg.path == prev_cfg.path:
-            raise ScheduleError(
-                f"schedule entry {item.strip()!r}: the arm is already {cfg.name} then"
-            )
-        k = t / first.simulation.control_period
-        if abs(k - round(k)) > 1e-6:
-            raise ScheduleError(
-                f"schedule entry {item.strip()!r}: {t:g} s is not a multiple of the control "
-                f"period {first.simulation.control_period:g} s"
-            )
-        changes.append(Change(t, cfg))
-        prev_t, prev_cfg = t, cfg
-    return changes
-
-
-class ScheduleError(ValueError):
-    """A bad ``--schedule``: the message names the entry."""
-
-
-def module_changes(old: ArmConfig, new: ArmConfig, controller: str) -> tuple[list[str], list[str]]:
-    """
-    Return (modules whose nodes stop, modules whose nodes start) to turn ``old`` into ``new``.
-
-    A module that keeps its place, mounting and parameters keeps running (it resets at the new
-    episode); one that is re-mounted is restarted with its new parameters.
-    """
-    from reconfig_insmc.core.module_params import module_parameters
-
-    h = old.simulation.control_period
-    was = {m.name: module_parameters(m, i, controller, h) for i, m in enumerate(old.modules)}
-    now = {m.name: module_parameters(m, i, controller, h) for i, m in enumerate(new.modules)}
-    stop = [n for n in was if n not in now or was[n] != now[n]]
-    start = [n for n in now if n not in was or was[n] != now[n]]
-    return stop, start
 
 
 def run(
@@ -452,7 +158,7 @@ def run(
         ]
     main = threading.current_thread() is threading.main_thread()  # signals can only be set there
     stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-    previous = {sig: signal.signal(sig, _raise_stopped) for sig in stops} if main else {}
+    previous = {sig: signal.signal(sig, raise_stopped) for sig in stops} if main else {}
     opts = _Options(
         domain_id, step_timeout, startup_timeout, quiet, timeout_policy, processes,
         realtime_priority,
@@ -462,16 +168,6 @@ def run(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-
-
-def params_file(out: Path, module: str, cfg: ArmConfig | None = None) -> Path:
-    """
-    Return the parameter file of a module node.
-
-    ``params/<module>.yaml`` for the first arm, ``params/<module>@<config>.yaml`` for an arm of
-    the schedule.
-    """
-    return out / "params" / (f"{module}.yaml" if cfg is None else f"{module}@{cfg.name}.yaml")
 
 
 @dataclass(frozen=True)
@@ -512,8 +208,6 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
             )
 
         try:
-            from reconfig_insmc.launch_plan import arm_plan, module_node
-
             # the nodes, their names, parameters and files: the plan the launch files use too
             for spec in arm_plan(
                 cfg,
@@ -549,8 +243,6 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
                 else:
                     sim = proc
             if specs:  # --processes one: every node in one arm_host process
-                from reconfig_insmc.launch_plan import host_plan, host_schedule
-
                 # the nodes of later arms too: arm_host moves them through their transitions
                 # at the scheduled pauses (the runner starts and stops no process then)
                 added, sched = host_schedule(
@@ -621,7 +313,7 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
                 ):  # finish the clean-up first
                     signal.signal(sig, signal.SIG_IGN)
             sup.stop_all()
-            _salvage(out / "run.mcap")
+            salvage(out / "run.mcap")
             raise
         finally:
             if progress:
@@ -629,7 +321,7 @@ def _run(cfg, controller, duration, mode, out, meta, changes, opts: _Options) ->
         sup.stop_all()
         wall = time.monotonic() - t_start
     try:
-        m = _metrics_from_recording(cfg, controller, duration, out, wall, lease.domain_id)
+        m = metrics_from_recording(cfg, controller, duration, out, wall, lease.domain_id)
     except ValueError as exc:
         raise RunError(f"incomplete recording {out / 'run.mcap'}: {exc}") from None
     # a module whose law failed is a fault of the run, as a dead node is (its node lives on)
@@ -672,7 +364,7 @@ def _wait(
                 noted.add(p.pid)
                 text = (
                     f"module_controller {p.label.removeprefix('module_')!r} (pid {p.pid}) "
-                    f"{_describe_exit(code)}; the simulator applies its timeout policy "
+                    f"{describe_exit(code)}; the simulator applies its timeout policy "
                     f"(log {p.log})"
                 )
                 faults.append(text)
@@ -684,8 +376,8 @@ def _wait(
                 return
             what = {"simulator": "plant_simulator", "recorder": "mcap_recorder"}[p.role]
             raise RunError(
-                f"{what} {p.label!r} (pid {p.pid}) {_describe_exit(code)}; "
-                f"log {p.log}:\n{_tail(p.log)}"
+                f"{what} {p.label!r} (pid {p.pid}) {describe_exit(code)}; "
+                f"log {p.log}:\n{log_tail(p.log)}"
             )
         if sim.popen.poll() in SIM_DONE and recorder.popen.poll() in SIM_DONE:
             return
@@ -696,114 +388,6 @@ def _wait(
         time.sleep(0.05)
 
 
-def _salvage(path: Path) -> None:
-    """Leave a readable recording behind after a failed run."""
-    if not path.exists():
-        return
-    from mcap.reader import make_reader
-
-    from reconfig_insmc.bag import McapIOError, READ_ERRORS, recover_mcap
-
-    try:
-        with open(path, "rb") as f:
-            try:
-                make_reader(f).get_summary()
-                return
-            except READ_ERRORS:  # unfinished file: recover below
-                pass
-        recover_mcap(path)
-    except (McapIOError, *READ_ERRORS) as exc:
-        print(f"warning: could not recover {path}: {exc}", file=sys.stderr)
-
-
-def _metrics_from_recording(
-    cfg: ArmConfig, controller: str, duration: float, out: Path, wall: float, domain_id: int
-) -> dict:
-    from reconfig_insmc.analysis.experiments import write_run
-    from reconfig_insmc.analysis.recordings import arrays_from_mcap, episodes, run_status
-
-    status = run_status(out / "run.mcap")
-    ros = {
-        k: _num(v)
-        for k, v in status.items()
-        if not k.startswith(interfaces.COUNT_PREFIX)
-        and k not in ("events", "controllers", "aborted", "episodes", "lost", "pauses")
-    }
-    if status.get("pauses"):  # each re-assembly's pause and its parts (wall s)
-        ros["pauses"] = json.loads(status["pauses"])
-    extra = {
-        "backend": "ros",
-        "status": status.get("state"),  # finished, degraded or failed
-        # each loss of a module: {"module", "t_lost", "t_rejoined" (None: never)} (s)
-        "lost": json.loads(status.get("lost") or "[]"),
-        "mode": status.get("mode"),
-        "domain_id": domain_id,
-        "run_wall_time_s": wall,
-        "ros": ros,
-    }
-    if status.get("aborted"):
-        extra["aborted"] = True
-    eps = episodes(out / "run.mcap")
-    if len(eps) <= 1:
-        arrays, meta, events = arrays_from_mcap(out / "run.mcap", episode=0 if eps else None)
-        return write_run(out, cfg, controller, arrays, events, duration, "ros", extra)
-    return _episode_metrics(out, controller, duration, eps, extra)
-
-
-def _episode_metrics(out: Path, controller: str, duration: float, eps: list, extra: dict) -> dict:
-    """
-    Write metrics.json of a re-assembled run.
-
-    One entry per episode, time series
-    ``timeseries_episode<i>.npz`` and the figure ``fig_reconfiguration.png``.
-    """
-    import json
-
-    from reconfig_insmc.analysis.experiments import metrics_for, run_meta
-    from reconfig_insmc.analysis.recordings import episode_arrays_from_mcap
-    from reconfig_insmc.analysis.plotting import reconfiguration_figure
-    from reconfig_insmc.core.simulation import save_timeseries
-
-    per, runs, events = [], [], []
-    for i, (ep, (arrays, meta, events)) in enumerate(
-        zip(eps, episode_arrays_from_mcap(out / "run.mcap"))
-    ):
-        cfg_i = load_arm_config(ep["config_path"])
-        t0 = meta["start_s"]
-        t1 = t0 + meta["duration_s"]
-        inside = [e for e in events if t0 - 1e-9 <= e["t"] < t1 - 1e-9]
-        m = metrics_for(cfg_i, controller, arrays, inside, meta["duration_s"])
-        m.update(episode=i, start_s=t0, modules=list(ep["modules"]))
-        per.append(m)
-        save_timeseries(
-            out / f"timeseries_episode{i}.npz",
-            arrays,
-            dict(run_meta(cfg_i, controller, meta["duration_s"], "ros"), episode=i, start_s=t0),
-        )
-        runs.append({"arrays": arrays, "meta": meta})
-    reconfiguration_figure(runs, controller, out / "fig_reconfiguration.png")
-    metrics = {
-        "config": " -> ".join(ep["config"] for ep in eps),
-        "controller": controller,
-        "duration_s": duration,
-        "episodes": per,
-        "events": events,
-        **extra,
-    }
-    tmp = out / "metrics.json.tmp"
-    tmp.write_text(json.dumps(metrics, indent=2) + "\n")
-    tmp.replace(out / "metrics.json")
-    return metrics
-
-
-def _num(v: str):
-    try:
-        f = float(v)
-        return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() else f
-    except (TypeError, ValueError):
-        return v
-
-
 def report_ros(
     out: Path,
     duration: float,
@@ -812,9 +396,6 @@ def report_ros(
     controllers: tuple[str, ...] | None = None,
 ) -> dict:
     """Run the four experiments through the ROS 2 nodes; figures from the MCAP recordings."""
-    from reconfig_insmc.analysis.experiments import run_experiments
-    from reconfig_insmc.analysis.recordings import arrays_from_mcap
-
     def one(c: str, ctrl: str, d: Path) -> dict:
         if progress:
             progress(
@@ -842,8 +423,6 @@ def reconfiguration_demo(
     Three episodes of 0.4 ``duration`` each, into ``out/reconfiguration``; its figure is also
     ``out/fig4_reconfiguration.png``.
     """
-    import shutil
-
     episode = round(0.4 * duration, 3)
     if progress:
         progress(

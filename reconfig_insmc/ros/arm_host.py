@@ -22,7 +22,7 @@ default.
 
 ``PLAN.json``: ``{"nodes": [{"role": "recorder" | "module" | "simulator", "label": ...,
 "ros_args": [...]}, ...]}`` with exactly one simulator, at most one recorder and any number
-of modules, as :func:`reconfig_insmc.launch_plan.host_plan` writes it. The ``ros_args`` of a
+of modules, as :func:`reconfig_insmc.run_description.host_plan` writes it. The ``ros_args`` of a
 node are its own (after ``--ros-args``); the process's own ``--ros-args`` apply to none of
 them. Exit code: the simulator's; else the recorder's if it could not complete the recording;
 2 for a bad plan or a node's bad parameter (one line ``arm_host: error: ...``).
@@ -43,7 +43,12 @@ ROLES = ("recorder", "module", "simulator")
 
 
 class PlanError(ValueError):
-    """A plan file that cannot be run."""
+    """
+    A bad plan, in one line: a bad argument of a run's plan or a plan file that cannot be run.
+
+    The package's one plan error: :mod:`reconfig_insmc.run_description` (unknown controller or
+    mode, bad duration) raises it too.
+    """
 
 
 def read_plan(path: str | Path) -> list[dict]:
