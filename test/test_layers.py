@@ -3,7 +3,10 @@ The package's layers: the core imports no ROS, and imports go one way.
 
 Layers, bottom to top: ``core`` (model, control, simulation, metrics, interface names), then
 ``bag`` (MCAP files), then ``ros`` (the nodes) and ``analysis`` (metrics from recordings,
-figures, experiments), then the top-level modules (``cli``, ``runner``, ``verify``, ...).
+figures, experiments), then the top level: its modules (``cli``, ``runner``, ``launch_plan``,
+...) and packages (``verify``). Nothing below the top level imports it; and no module imports
+itself through others: the graph of every import between the package's modules (module level
+and inside functions) has no circle.
 """
 
 import ast
@@ -19,6 +22,11 @@ ROS_PREFIXES = ('rclpy', 'rcl_interfaces', 'rosgraph_msgs', 'builtin_interfaces'
 #: the package layers each layer may import (besides itself)
 ALLOWED = {'core': {'core'}, 'bag': {'core', 'bag'}, 'analysis': {'core', 'bag', 'analysis'},
            'ros': {'core', 'bag', 'ros'}}
+#: the top level, bottom to top: a module (or package) imports only top-level ones below it. The
+#: plan (what a run starts) is plain data under the runner that starts it; the command line is
+#: the top. A top-level module not named here is held to the circle check only.
+TOP = {'schedule': 0, 'supervisor': 0, 'run_description': 1, 'run_results': 1,
+       'launch_plan': 2, 'runner': 2, 'verify': 3, 'cli': 4}
 
 
 def _layer(path: Path) -> str:
@@ -64,11 +72,115 @@ def _violations():
                 target = target if (PKG / target).is_dir() else 'top'
                 if target not in ALLOWED[layer]:
                     found.append(f'{where}: {layer}/ imports {mod} ({target} is above it)')
+            if mod.startswith('reconfig_insmc.') and layer not in ALLOWED:
+                me = path.stem if layer == 'top' else layer
+                other = mod.split('.')[1]
+                if other != me and TOP.get(other, -1) >= TOP.get(me, 99):
+                    found.append(f'{where}: {me} imports {mod} ({other} is not below it)')
     return found
+
+
+def _module_name(path: Path) -> str:
+    parts = ('reconfig_insmc',) + path.relative_to(PKG).with_suffix('').parts
+    return '.'.join(parts[:-1] if parts[-1] == '__init__' else parts)
+
+
+def _import_graph() -> dict:
+    """Return module -> the modules it imports (``from P import N``: P.N if N is a module)."""
+    files = {_module_name(p): p for p in sorted(PKG.rglob('*.py'))}
+    graph = {}
+    for name, path in files.items():
+        edges = set()
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                base = _from_module(node, path)
+                for alias in node.names:
+                    sub = f'{base}.{alias.name}'
+                    edges.add(sub if sub in files else base)
+            elif isinstance(node, ast.Import):
+                edges.update(a.name for a in node.names)
+        graph[name] = sorted(e for e in edges if e in files and e != name)
+    return graph
+
+
+def _from_module(node: ast.ImportFrom, path: Path) -> str:
+    """Return the module an ``ImportFrom`` in ``path`` names, a relative import resolved."""
+    if node.level:
+        parts = ('reconfig_insmc',) + path.relative_to(PKG).parts[:-1]
+        base = '.'.join(parts[:len(parts) - node.level + 1])
+        return f'{base}.{node.module}' if node.module else base
+    return node.module
+
+
+def _circle(graph: dict) -> list:
+    """Return one circle of ``graph`` ([a, b, ..., a]), or [] if it has none."""
+    state, stack = {}, []
+
+    def visit(n):
+        state[n] = 'open'
+        stack.append(n)
+        for m in graph.get(n, ()):
+            if state.get(m) == 'open':
+                return stack[stack.index(m):] + [m]
+            if m not in state:
+                found = visit(m)
+                if found:
+                    return found
+        state[n] = 'done'
+        stack.pop()
+        return []
+
+    for n in sorted(graph):
+        if n not in state:
+            found = visit(n)
+            if found:
+                return found
+    return []
+
+
+def test_no_import_circle_among_the_modules():
+    graph = _import_graph()
+    assert 'reconfig_insmc.runner' in graph and 'reconfig_insmc.verify.engine' in graph
+    assert _circle(graph) == []
+
+
+def test_the_circle_check_sees_a_circle():
+    """The checker itself: a <-> b, and a circle through three, are found; a tree is not."""
+    assert _circle({'a': ['b'], 'b': ['a']}) == ['a', 'b', 'a']
+    assert _circle({'a': ['b'], 'b': ['c'], 'c': ['a', 'd'], 'd': []}) == ['a', 'b', 'c', 'a']
+    assert _circle({'a': ['b', 'c'], 'b': ['c'], 'c': []}) == []
+
+
+def test_the_graph_sees_function_level_and_from_package_imports(tmp_path, monkeypatch):
+    fake = tmp_path / 'reconfig_insmc'
+    (fake / 'ros').mkdir(parents=True)
+    (fake / 'ros' / '__init__.py').write_text('')
+    (fake / 'ros' / 'node.py').write_text('def f():\n    from reconfig_insmc import plan\n')
+    (fake / 'plan.py').write_text('from reconfig_insmc.ros import node\n')
+    monkeypatch.setattr(sys.modules[__name__], 'PKG', fake)
+    graph = _import_graph()
+    assert graph['reconfig_insmc.plan'] == ['reconfig_insmc.ros.node']
+    assert graph['reconfig_insmc.ros.node'] == ['reconfig_insmc.plan']
+    assert _circle(graph) and _violations() == [
+        'reconfig_insmc/ros/node.py:2: ros/ imports reconfig_insmc.plan (top is above it)']
 
 
 def test_imports_go_one_way_and_the_core_names_no_ros_module():
     assert _violations() == []
+    for name in TOP:  # the ranks name real modules
+        assert (PKG / f'{name}.py').exists() or (PKG / name).is_dir(), name
+
+
+def test_the_top_level_check_sees_an_import_of_a_module_above(tmp_path, monkeypatch):
+    """The checker itself: the plan importing the runner is reported, the runner the plan not."""
+    fake = tmp_path / 'reconfig_insmc'
+    fake.mkdir()
+    (fake / 'run_description.py').write_text('def f():\n    from reconfig_insmc import runner\n')
+    (fake / 'runner.py').write_text('from reconfig_insmc.run_description import arm_plan\n')
+    monkeypatch.setattr(sys.modules[__name__], 'PKG', fake)
+    assert _violations() == ['reconfig_insmc/run_description.py:2: run_description imports '
+                             'reconfig_insmc.runner (runner is not below it)']
 
 
 def test_the_layer_check_sees_a_wrong_way_import(tmp_path, monkeypatch):
