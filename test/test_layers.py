@@ -228,3 +228,28 @@ def test_the_core_runs_with_ros_unimportable(blocked):
         assert proc.returncode == 0 and proc.stdout.startswith('ok'), proc.stderr[-2000:]
     else:
         assert proc.returncode != 0 and 'blocked ROS module: rclpy' in proc.stderr
+
+
+PLAN_WITHOUT_ROS = '''
+import importlib.abc, sys
+PREFIXES = {prefixes!r}
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.startswith(PREFIXES) or name.split('.')[0].endswith('_msgs'):
+            raise ImportError('blocked ROS module: ' + name)
+        return None
+sys.meta_path.insert(0, Block())
+from reconfig_insmc import launch_plan, run_description, schedule
+from reconfig_insmc.ros import arm_host
+assert launch_plan.PlanError is run_description.PlanError is arm_host.PlanError
+specs = launch_plan.arm_plan('a', 'insmc', record=False, output='{out}')
+print('ok', len(specs))
+'''
+
+
+def test_the_plan_imports_no_ros_and_has_one_plan_error(tmp_path):
+    """The launch files' plan (launch_plan, run_description) loads where rclpy cannot."""
+    code = PLAN_WITHOUT_ROS.format(prefixes=ROS_PREFIXES, out=tmp_path)
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0 and proc.stdout.split() == ['ok', '3'], proc.stderr[-2000:]

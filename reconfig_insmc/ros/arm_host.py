@@ -47,7 +47,8 @@ class PlanError(ValueError):
     A bad plan, in one line: a bad argument of a run's plan or a plan file that cannot be run.
 
     The package's one plan error: :mod:`reconfig_insmc.run_description` (unknown controller or
-    mode, bad duration) raises it too.
+    mode, bad duration) raises it too. That plan loads without ROS: this module's rclpy and
+    node imports stay inside its functions (test_layers checks it).
     """
 
 
