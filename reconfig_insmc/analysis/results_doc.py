@@ -51,30 +51,32 @@ def _demoted(markdown: str) -> str:
 
 
 def _sweep_markdown(summary: dict) -> str:
-    """Return the gain trade-off as a table: one row per law and grid point."""
+    """Return the gain trade-off as a table: one row per law and grid point, its fronts."""
+    def mm(x):
+        return "-" if x is None else f"{1e3 * x:.4f}"
+
+    def num(x, fmt):
+        return "-" if x is None else format(x, fmt)
+
     lines = [
+        f"Grid: {summary['law'].upper()}'s {', '.join(summary['gains'])} "
+        f"{'times' if summary['scale'] else '='} {', '.join(f'{g:g}' for g in summary['grid'])}"
+        f" (beside: {', '.join(x.upper() for x in summary['others']) or 'none'}), on "
+        f"{summary['samples']} drawn plants (seed {summary['seed']}). Fronts: "
+        f"{summary['front']}.",
+        "",
         "| config | law | point | EE RMS median (mm) | EE RMS p95 (mm) | torque TV median "
-        "(N m/s) | wall-force RMS median (N) | on the front (median, p95) |",
+        "(N m/s) | wall-force RMS median (N) | on the fronts |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for cname, arm in summary.get("configs", summary.get("arms", {})).items():
-        for pt in arm.get("points", []):
-            ee = pt.get("end_effector_rms_m", {})
-
-            def mm(x):
-                return "-" if x is None else f"{1e3 * x:.4g}"
-
-            def num(x, fmt):
-                return "-" if x is None else format(x, fmt)
-
-            front = pt.get("front", {})
+    for cname, arm in summary["configs"].items():
+        for pt in arm["points"]:
+            ee = pt["end_effector_rms_m"]
+            fronts = ", ".join(k for k, on in pt.get("front", {}).items() if on) or "-"
             lines.append(
-                f"| {cname} | {pt.get('law', '').upper()} | {pt.get('label', pt.get('point', ''))}"
-                f" | {mm(ee.get('median'))} | {mm(ee.get('p95'))} | "
-                f"{num(pt.get('torque_tv_nm_per_s', {}).get('median'), '.1f')} | "
-                f"{num(pt.get('wall_force_rms_n', {}).get('median'), '.2f')} | "
-                f"{'yes' if front.get('median') else 'no'}, "
-                f"{'yes' if front.get('p95') else 'no'} |"
+                f"| {cname} | {pt['law'].upper()} | {pt['point']} | {mm(ee['median'])} | "
+                f"{mm(ee['p95'])} | {num(pt['torque_tv']['median'], '.1f')} | "
+                f"{num(pt['wall_force']['median'], '.2f')} | {fronts} |"
             )
     return "\n".join(lines) + "\n"
 
