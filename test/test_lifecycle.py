@@ -184,8 +184,8 @@ def _fresh_law_commands(bag, module: str, k0: int, held: float, steps: int) -> l
         meas = ModuleMeasurement(m.position[0], m.velocity[0], m.position[1], m.velocity[1])
         ref = JointReference(*refs[k * 1_000_000])
         if k == k0:  # every law of the interface takes the held torque (a bumpless restart)
-            ctl.reset(meas, ref, k * 1e-3, held_torque=held)
-        out.append(ctl.step(meas, ref, k * 1e-3))
+            ctl.reset(meas, ref, (k * 1_000_000) * 1e-9, held_torque=held)
+        out.append(ctl.step(meas, ref, (k * 1_000_000) * 1e-9))  # the node's t: k_ns * 1e-9
     return out
 
 
