@@ -65,7 +65,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
 from _common import fmt  # noqa: E402
-from reconfig_insmc.ros.sim_stepping import StealMeter  # noqa: E402
+from reconfig_insmc.core.steal_time import StealMeter  # noqa: E402
 from reconfig_insmc.core.config import load_arm_config  # noqa: E402
 from reconfig_insmc.core.controllers import (  # noqa: E402
     JointReference,

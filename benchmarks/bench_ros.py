@@ -44,7 +44,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import FLOOR, finished_line, fmt, ros_env_defaults, run_patched  # noqa: E402
-from reconfig_insmc.ros.sim_stepping import StealMeter  # noqa: E402
+from reconfig_insmc.core.steal_time import StealMeter  # noqa: E402
 
 #: the targets of the table (issue 10): key -> (label, comparison, target, unit)
 TARGETS = {

@@ -16,7 +16,7 @@ pytest.importorskip("rclpy")
 
 from reconfig_insmc.ros.plant_simulator import PlantSimulator  # noqa: E402
 from reconfig_insmc.ros.sim_assembly import RecorderMatching  # noqa: E402
-from reconfig_insmc.ros.sim_stepping import Realtime  # noqa: E402
+from reconfig_insmc.ros.sim_realtime import Realtime  # noqa: E402
 
 
 class _Episodes:
@@ -61,10 +61,10 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
     import builtins
     import io
 
-    from reconfig_insmc.ros import sim_stepping
+    from reconfig_insmc.core import steal_time
 
     real_open = builtins.open
-    ticks = iter([250, 250 + 2 * sim_stepping._USER_HZ])
+    ticks = iter([250, 250 + 2 * steal_time._USER_HZ])
 
     def fake_open(path, *a, **k):
         if path == "/proc/stat":
@@ -72,11 +72,11 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
         return real_open(path, *a, **k)
 
     monkeypatch.setattr(builtins, "open", fake_open)
-    assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ)
-    assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ + 2.0)
+    assert steal_time.cpu_steal_s() == pytest.approx(250 / steal_time._USER_HZ)
+    assert steal_time.cpu_steal_s() == pytest.approx(250 / steal_time._USER_HZ + 2.0)
     rt = Realtime(_Sim("reanchor"))
     rt.steal.steal_s, rt.steal.wall_s = 0.5, 10.0
-    assert rt.stats()["cpu_steal_pct"] == pytest.approx(100 * 0.5 / (10.0 * sim_stepping._NCPU))
+    assert rt.stats()["cpu_steal_pct"] == pytest.approx(100 * 0.5 / (10.0 * steal_time._NCPU))
 
     def no_proc(path, *a, **k):
         if path == "/proc/stat":
@@ -84,7 +84,7 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
         return real_open(path, *a, **k)
 
     monkeypatch.setattr(builtins, "open", no_proc)
-    assert sim_stepping.cpu_steal_s() is None
+    assert steal_time.cpu_steal_s() is None
     assert "cpu_steal_pct" not in Realtime(_Sim("reanchor")).stats()
 
 
@@ -319,7 +319,7 @@ def test_realtime_in_one_process_gives_the_spare_time_callbacks_a_turn_at_least_
     ``idle(None)`` first (all that is due), so the recorder's queues never hold more than about
     ten steps. With steps that leave time, idle runs before each tick, bounded by it.
     """
-    from reconfig_insmc.ros.sim_stepping import _IDLE_AT_LEAST_EVERY
+    from reconfig_insmc.ros.sim_realtime import _IDLE_AT_LEAST_EVERY
 
     sim = _StepSim(apply_s)
     steps = 60
@@ -377,7 +377,7 @@ def test_realtime_in_one_process_runs_the_turns_it_owes_once_no_spare_time_is_le
     commands taken directly, the two modules' clock callbacks every 10th step and the two
     chunks every 100th.
     """
-    from reconfig_insmc.ros.sim_stepping import _OWED_AT_MOST
+    from reconfig_insmc.ros.sim_realtime import _OWED_AT_MOST
 
     sim = _StepSim(2e-3)  # two periods a step: every step overruns, nothing is spare
     steps = 120
@@ -442,15 +442,15 @@ def test_realtime_reports_how_late_its_steps_started():
 def test_realtime_collects_the_middle_generation_only_in_a_gap_for_it(
     monkeypatch, count, spare_s, collected
 ):
-    """``_collect``: the young generation when due, the middle one when due and there is time."""
-    from reconfig_insmc.ros import sim_stepping
+    """``collect_if_due``: the young generation when due, the middle one when due and time."""
+    from reconfig_insmc.ros import spare_time_gc
 
     calls = []
     fake = types.SimpleNamespace(get_count=lambda: count, collect=calls.append)
-    monkeypatch.setattr(sim_stepping, "gc", fake)
-    monkeypatch.setattr(sim_stepping, "_GC_YOUNG", 700)
-    monkeypatch.setattr(sim_stepping, "_GC_MIDDLE", 10)
-    sim_stepping._collect(spare_s)
+    monkeypatch.setattr(spare_time_gc, "gc", fake)
+    monkeypatch.setattr(spare_time_gc, "_GC_YOUNG", 700)
+    monkeypatch.setattr(spare_time_gc, "_GC_MIDDLE", 10)
+    spare_time_gc.collect_if_due(spare_s)
     assert calls == ([] if collected is None else [collected])
 
 
@@ -679,7 +679,7 @@ def test_a_restarted_node_rejoins_once_it_has_caught_up(mode, behind, rejoins):
     out again. Realtime: until it answers one of the last 10 steps, else the plant would apply
     commands computed for states long past.
     """
-    from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
+    from reconfig_insmc.ros.sim_stepping import Lockstep
 
     k = 500
     sim = _RejoinSim((k - behind) * 10**6)
@@ -702,7 +702,7 @@ def test_a_restarted_node_rejoins_only_once_the_recorder_has_matched_its_writer(
     ``command`` reader has matched the new writer, the node's commands would be applied and
     not recorded. Realtime has no pause for a restarted node, so this check is its only one.
     """
-    from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
+    from reconfig_insmc.ros.sim_stepping import Lockstep
 
     k = 500
     sim = _RejoinSim(k * 10**6)
@@ -961,7 +961,7 @@ def test_realtime_rate_counts_the_stepping_not_the_lead_in_and_the_drain():
     """
     import time
 
-    from reconfig_insmc.ros.sim_stepping import LEAD_IN_S
+    from reconfig_insmc.ros.sim_realtime import LEAD_IN_S
 
     sim = _StepSim(0.0)
     steps = 300

@@ -7,7 +7,8 @@ mounting, constraint and task from the arm description), then runs
 :class:`reconfig_insmc.core.simulation.SimulationCore` -- the same object the in-process simulation
 uses -- sending each module its reference ahead in chunks and its state each step, and
 applying each module's command. The parts: :mod:`~reconfig_insmc.ros.sim_assembly` (the arm from
-the announcements), :mod:`~reconfig_insmc.ros.sim_stepping` (lockstep, realtime),
+the announcements), :mod:`~reconfig_insmc.ros.sim_stepping` (lockstep, and what both
+modes share), :mod:`~reconfig_insmc.ros.sim_realtime` (realtime),
 :mod:`~reconfig_insmc.ros.sim_reference` (the reference ahead),
 :mod:`~reconfig_insmc.ros.sim_outputs` (output topics), :mod:`~reconfig_insmc.ros.sim_episodes`
 (episodes, events). Interface: docs/interfaces.md.
@@ -49,8 +50,9 @@ from reconfig_insmc.ros.sim_assembly import (  # noqa: F401 - match_arrangement:
 )
 from reconfig_insmc.ros.sim_episodes import Episodes
 from reconfig_insmc.ros.sim_outputs import Outputs
+from reconfig_insmc.ros.sim_realtime import Realtime
 from reconfig_insmc.ros.sim_reference import ReferenceAhead, ReferenceChunks
-from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
+from reconfig_insmc.ros.sim_stepping import Lockstep
 
 NODE_NAME = "plant_simulator"
 _P = rc.Param
@@ -120,7 +122,8 @@ class PlantSimulator(Node):
 
     :class:`~reconfig_insmc.ros.sim_assembly.ModuleSet` keeps the announcements,
     :class:`~reconfig_insmc.ros.sim_outputs.Outputs` publishes the arm's output topics,
-    :class:`~reconfig_insmc.ros.sim_stepping.Lockstep` and ``Realtime`` step the plant,
+    :class:`~reconfig_insmc.ros.sim_stepping.Lockstep` and
+    :class:`~reconfig_insmc.ros.sim_realtime.Realtime` step the plant,
     :class:`~reconfig_insmc.ros.sim_episodes.Episodes` keeps the episodes and the events.
     """
 
