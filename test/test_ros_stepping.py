@@ -25,6 +25,8 @@ class _Episodes:
 
 
 class _Sim:
+    add_event = PlantSimulator.add_event  # the simulator's own
+
     def __init__(self, policy):
         self.p = {"realtime_overrun_policy": policy}
         self.episodes = _Episodes()
@@ -225,6 +227,9 @@ def test_a_restarted_node_taken_off_the_arm_ends_the_wait():
 
 class _StepSim:
     """A simulator for ``Realtime._run`` in one process: commands arrive as the states go out."""
+
+    add_event = PlantSimulator.add_event  # the simulator's own
+    take_directly_counted = PlantSimulator.take_directly_counted
 
     def __init__(self, apply_s: float):
         import types
@@ -638,6 +643,11 @@ class _RejoinSim:
     """A simulator with joint2 lost at step 10 and a restarted node whose command is stamped."""
 
     take_module = PlantSimulator.take_module  # the simulator's own
+    record_rejoin = PlantSimulator.record_rejoin
+    add_event = PlantSimulator.add_event
+
+    def release_state(self, i):  # its states carry no torque to hold
+        pass
 
     def __init__(self, stamp_ns):
         self.names = ["joint1", "joint2"]
@@ -747,6 +757,15 @@ class _LockstepSim:
     """
 
     take_module = PlantSimulator.take_module  # the simulator's own
+    record_loss = PlantSimulator.record_loss
+    record_rejoin = PlantSimulator.record_rejoin
+    add_event = PlantSimulator.add_event
+
+    def hold_state(self, i, u):  # its states carry no torque to hold
+        pass
+
+    def release_state(self, i):
+        pass
 
     def __init__(self, first, steps=12):
         from reconfig_insmc.ros.sim_assembly import ModuleSet
@@ -1054,6 +1073,12 @@ def test_losses_are_paired_with_their_rejoins_and_a_loss_left_open_degrades_the_
 class _ReplacedSim:
     """A simulator of A whose joint2 node is running, as the arm took it (instance 'old')."""
 
+    record_loss = PlantSimulator.record_loss  # the simulator's own
+    add_event = PlantSimulator.add_event
+
+    def hold_state(self, i, u):  # its states carry no torque to hold
+        pass
+
     def __init__(self):
         from reconfig_insmc.ros.sim_assembly import ModuleSet
 
@@ -1119,3 +1144,84 @@ def test_a_node_restarted_before_the_old_one_is_found_lost_is_lost_at_once(stepp
     assert (ev.kind, ev.module, ev.t) == ("module_lost", "joint2", 0.008)
     assert "instance old" in ev.detail and "instance new" in ev.detail
     assert st.replaced(0.009) == []  # lost once
+
+
+def _port_members() -> set:
+    from reconfig_insmc.ros.stepping_port import SimulatorPort
+
+    methods = {n for n, v in vars(SimulatorPort).items() if callable(v) and n[0] != "_"}
+    return set(SimulatorPort.__annotations__) | methods
+
+
+def _sim_uses(source: str) -> tuple[set, list]:
+    """The simulator's attributes a stepper's source names, and its writes to the simulator."""
+    import ast
+
+    def on_sim(node) -> bool:  # sim.x or self.sim.x
+        v = node.value
+        return isinstance(v, ast.Name) and v.id == "sim" or (
+            isinstance(v, ast.Attribute) and v.attr == "sim"
+            and isinstance(v.value, ast.Name) and v.value.id == "self"
+        )
+
+    def rooted(node) -> bool:  # sim.x, sim.x.y, sim.x[i]: anything inside the simulator
+        while isinstance(node, (ast.Attribute, ast.Subscript)):
+            if isinstance(node, ast.Attribute) and on_sim(node):
+                return True
+            node = node.value
+        return False
+
+    tree = ast.parse(source)
+    used = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and on_sim(n)}
+    writes = []
+    for n in ast.walk(tree):
+        targets = (
+            n.targets if isinstance(n, (ast.Assign, ast.Delete))
+            else [n.target] if isinstance(n, ast.AugAssign) else []
+        )
+        for t in targets:
+            for el in t.elts if isinstance(t, ast.Tuple) else [t]:
+                if rooted(el):
+                    writes.append(f"line {n.lineno}: {ast.unparse(el)}")
+    return used, writes
+
+
+def test_the_steppers_use_the_simulator_only_through_its_port_and_assign_none_of_it():
+    """
+    ``SimulatorPort`` names all the steppers take from the simulator; they change it by calls.
+
+    No assignment, augmented assignment or ``del`` inside the simulator (``sim.x = ...``,
+    ``sim.x[i] = ...``, ``del sim.x.y[n]``), and no attribute the port does not name.
+    """
+    from pathlib import Path
+
+    from reconfig_insmc.ros import sim_realtime, sim_stepping
+
+    members = _port_members()
+    for mod in (sim_stepping, sim_realtime):
+        used, writes = _sim_uses(Path(mod.__file__).read_text())
+        assert used <= members, f"{mod.__name__}: {sorted(used - members)}"
+        assert writes == [], f"{mod.__name__}: {writes}"
+    # the check itself sees a write and a name outside the port
+    used, writes = _sim_uses(
+        "sim.taken_directly = 0\nself.sim.held_u['a'] += 1\ndel sim.modules.lost[n]\n"
+        "sim.a, b = 1, 2\n"
+    )
+    assert len(writes) == 4 and "taken_directly" in used - members
+
+
+def test_the_simulator_has_every_member_of_the_steppers_port():
+    """Its methods on the class; its attributes set in its own code (``self.x = ...``)."""
+    import ast
+    import inspect
+
+    from reconfig_insmc.ros import plant_simulator
+
+    tree = ast.parse(inspect.getsource(plant_simulator.PlantSimulator))
+    assigned = {
+        t.attr for n in ast.walk(tree) if isinstance(n, (ast.Assign, ast.AnnAssign))
+        for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+        if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and t.value.id == "self"
+    }
+    have = {n for n in _port_members() if callable(getattr(PlantSimulator, n, None))}
+    assert _port_members() - have - assigned == set()

@@ -547,6 +547,43 @@ class PlantSimulator(Node):
         """Send module i's states without a held torque again (it rejoined)."""
         self._state_layouts[i] = self._plain_layouts[i]
 
+    # ------------------------------------------------ the stepping's interface (stepping_port)
+    def record_loss(self, i: int, held_u: float) -> None:
+        """
+        Mark module i lost, as the stepper found it: its motor gets ``held_u`` (N m).
+
+        The node now lost and its last command's stamp are noted (a restarted node rejoins
+        with a later one), its states carry the held torque (:meth:`hold_state`), and its
+        command topic is no longer counted, until it rejoins (:meth:`record_rejoin`).
+        """
+        name = self.names[i]
+        self.modules.lost[name] = self.modules.answering(name)
+        self.lost_stamp[name] = self.cmd_stamp[i]
+        self.held_u[name] = held_u
+        self.hold_state(i, held_u)
+        self.modules.uncounted.add(self.command_topic(name))
+
+    def record_rejoin(self, i: int) -> None:
+        """Take lost module i back into the arm, its node as it is now (:meth:`take_module`)."""
+        name = self.names[i]
+        del self.modules.lost[name]
+        self.take_module(name)
+        self.release_state(i)
+
+    def add_event(self, ev: PlantEvent) -> None:
+        """Add an event of the run (run time): the stepper's losses, rejoins and overruns."""
+        self.episodes.events.append(ev)
+
+    def take_directly_counted(self) -> int:
+        """
+        Return :attr:`taken_directly` and start it again from 0.
+
+        The executor events of the messages :meth:`spin_until` took directly since the last
+        call: they are still queued, and the realtime stepper owes them executor turns.
+        """
+        n, self.taken_directly = self.taken_directly, 0
+        return n
+
     def begin_episode(self, k: int, why: str) -> None:
         """Start an episode at step k with the arm just assembled and prepared."""
         ep = self.episodes.begin(k, self.cfg, self.names, self.core.period_ns, self.core.h, why)

@@ -80,7 +80,7 @@ class Realtime(Stepper):
     def _end_burst(self) -> None:
         b, self._burst = self._burst, None
         if b is not None:
-            self.sim.episodes.events.append(
+            self.sim.add_event(
                 PlantEvent(
                     b[0],
                     "realtime_overrun",
@@ -203,8 +203,7 @@ class Realtime(Stepper):
             now = time.perf_counter()
             # the events of the states and commands taken directly are still queued; they,
             # and what this step sends the modules, wait for spare time (or _OWED_AT_MOST)
-            owed += sim.taken_directly
-            sim.taken_directly = 0
+            owed += sim.take_directly_counted()
             if shared and sim.publish_clock(k_ns):  # after the commands: the modules' clock
                 owed += n  # callbacks, queued after their states, would run before them
             self.replaced(k * h)  # a restarted node's commands rejoin through the check

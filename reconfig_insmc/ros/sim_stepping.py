@@ -15,16 +15,22 @@ from __future__ import annotations
 import time
 
 from reconfig_insmc.core.plant import PlantEvent, SimulationAborted
+from reconfig_insmc.ros.stepping_port import SimulatorPort
 
 
 class Stepper:
-    """What both modes share: losing a module that does not answer, and its rejoining."""
+    """
+    What both modes share: losing a module that does not answer, and its rejoining.
+
+    ``sim``: the simulator, through :class:`~reconfig_insmc.ros.stepping_port.SimulatorPort`
+    only (its attributes read, its state changed by its methods).
+    """
 
     #: how far behind step k a restarted node's command may be for it to rejoin (steps; each
     #: mode sets its own)
     REJOIN_BEHIND: int
 
-    def __init__(self, sim):
+    def __init__(self, sim: SimulatorPort):
         self.sim = sim
         self._activity = 0  # ModuleSet.activity when replaced() last looked
 
@@ -66,7 +72,8 @@ class Stepper:
         Mark module i lost at t: its motor gets the timeout policy's torque.
 
         ``hold``: the torque the plant applied at the last step (:attr:`applied`; before the
-        first step, the last command); its states carry it (:meth:`PlantSimulator.hold_state`).
+        first step, the last command); the simulator holds it (:meth:`SimulatorPort.record_loss`,
+        its states carry it).
         """
         sim = self.sim
         name = sim.names[i]
@@ -74,14 +81,9 @@ class Stepper:
         failure = sim.modules.announced.get(name, {}).get("failure")
         if failure:  # the module's law failed: its node said why
             why = f"{why}: {failure}"
-        sim.modules.lost[name] = sim.modules.answering(name)
-        sim.lost_stamp[name] = sim.cmd_stamp[i]
         last = self.applied[i] if self.applied is not None else sim.cmd_u[i]
-        sim.held_u[name] = 0.0 if policy == "brake" else last
-        if hasattr(sim, "hold_state"):
-            sim.hold_state(i, sim.held_u[name])
-        sim.modules.uncounted.add(sim.command_topic(name))
-        sim.episodes.events.append(
+        sim.record_loss(i, 0.0 if policy == "brake" else last)
+        sim.add_event(
             PlantEvent(t, "module_lost", name, f"{why}; policy {policy} until it answers again")
         )
         sim.get_logger().error(f"module {name} lost at t = {t:.4f} s: {why}")
@@ -120,14 +122,11 @@ class Stepper:
             return False  # its command writer and the recorder's reader have not matched yet
         recent = s >= k_ns - self.REJOIN_BEHIND * sim.core.period_ns
         if s == k_ns or (restarted and s > sim.lost_stamp[name] and recent):
-            del sim.modules.lost[name]
-            sim.take_module(name)
-            if hasattr(sim, "release_state"):
-                sim.release_state(i)
+            sim.record_rejoin(i)
             j = k_ns // sim.core.period_ns - sim.episodes.k0
             if sim.chunks.first.get(i, -1) < j:
                 sim.restart_reference(i, j + 1)
-            sim.episodes.events.append(
+            sim.add_event(
                 PlantEvent(
                     t,
                     "module_rejoined",
@@ -351,7 +350,7 @@ class Lockstep(Stepper):
                         f"{wait_s:g} s (startup_timeout_s): it rejoins once it has caught up"
                     )
             if late:
-                sim.episodes.events.append(
+                sim.add_event(
                     PlantEvent(
                         t,
                         "lockstep_timeout",
