@@ -1154,7 +1154,7 @@ def _port_members() -> set:
 
 
 def _sim_uses(source: str) -> tuple[set, list]:
-    """The simulator's attributes a stepper's source names, and its writes to the simulator."""
+    """Return the simulator's attributes a stepper's source names, and its writes to it."""
     import ast
 
     def on_sim(node) -> bool:  # sim.x or self.sim.x
