@@ -16,7 +16,7 @@ pytest.importorskip("rclpy")
 
 from reconfig_insmc.ros.plant_simulator import PlantSimulator  # noqa: E402
 from reconfig_insmc.ros.sim_assembly import RecorderMatching  # noqa: E402
-from reconfig_insmc.ros.sim_stepping import Realtime  # noqa: E402
+from reconfig_insmc.ros.sim_realtime import Realtime  # noqa: E402
 
 
 class _Episodes:
@@ -25,6 +25,8 @@ class _Episodes:
 
 
 class _Sim:
+    add_event = PlantSimulator.add_event  # the simulator's own
+
     def __init__(self, policy):
         self.p = {"realtime_overrun_policy": policy}
         self.episodes = _Episodes()
@@ -61,10 +63,10 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
     import builtins
     import io
 
-    from reconfig_insmc.ros import sim_stepping
+    from reconfig_insmc.core import steal_time
 
     real_open = builtins.open
-    ticks = iter([250, 250 + 2 * sim_stepping._USER_HZ])
+    ticks = iter([250, 250 + 2 * steal_time._USER_HZ])
 
     def fake_open(path, *a, **k):
         if path == "/proc/stat":
@@ -72,11 +74,11 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
         return real_open(path, *a, **k)
 
     monkeypatch.setattr(builtins, "open", fake_open)
-    assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ)
-    assert sim_stepping.cpu_steal_s() == pytest.approx(250 / sim_stepping._USER_HZ + 2.0)
+    assert steal_time.cpu_steal_s() == pytest.approx(250 / steal_time._USER_HZ)
+    assert steal_time.cpu_steal_s() == pytest.approx(250 / steal_time._USER_HZ + 2.0)
     rt = Realtime(_Sim("reanchor"))
     rt.steal.steal_s, rt.steal.wall_s = 0.5, 10.0
-    assert rt.stats()["cpu_steal_pct"] == pytest.approx(100 * 0.5 / (10.0 * sim_stepping._NCPU))
+    assert rt.stats()["cpu_steal_pct"] == pytest.approx(100 * 0.5 / (10.0 * steal_time._NCPU))
 
     def no_proc(path, *a, **k):
         if path == "/proc/stat":
@@ -84,7 +86,7 @@ def test_steal_time_is_read_from_proc_stat_and_reported_as_a_share(monkeypatch, 
         return real_open(path, *a, **k)
 
     monkeypatch.setattr(builtins, "open", no_proc)
-    assert sim_stepping.cpu_steal_s() is None
+    assert steal_time.cpu_steal_s() is None
     assert "cpu_steal_pct" not in Realtime(_Sim("reanchor")).stats()
 
 
@@ -226,6 +228,9 @@ def test_a_restarted_node_taken_off_the_arm_ends_the_wait():
 class _StepSim:
     """A simulator for ``Realtime._run`` in one process: commands arrive as the states go out."""
 
+    add_event = PlantSimulator.add_event  # the simulator's own
+    take_directly_counted = PlantSimulator.take_directly_counted
+
     def __init__(self, apply_s: float):
         import types
 
@@ -319,7 +324,7 @@ def test_realtime_in_one_process_gives_the_spare_time_callbacks_a_turn_at_least_
     ``idle(None)`` first (all that is due), so the recorder's queues never hold more than about
     ten steps. With steps that leave time, idle runs before each tick, bounded by it.
     """
-    from reconfig_insmc.ros.sim_stepping import _IDLE_AT_LEAST_EVERY
+    from reconfig_insmc.ros.sim_realtime import _IDLE_AT_LEAST_EVERY
 
     sim = _StepSim(apply_s)
     steps = 60
@@ -377,7 +382,7 @@ def test_realtime_in_one_process_runs_the_turns_it_owes_once_no_spare_time_is_le
     commands taken directly, the two modules' clock callbacks every 10th step and the two
     chunks every 100th.
     """
-    from reconfig_insmc.ros.sim_stepping import _OWED_AT_MOST
+    from reconfig_insmc.ros.sim_realtime import _OWED_AT_MOST
 
     sim = _StepSim(2e-3)  # two periods a step: every step overruns, nothing is spare
     steps = 120
@@ -442,15 +447,15 @@ def test_realtime_reports_how_late_its_steps_started():
 def test_realtime_collects_the_middle_generation_only_in_a_gap_for_it(
     monkeypatch, count, spare_s, collected
 ):
-    """``_collect``: the young generation when due, the middle one when due and there is time."""
-    from reconfig_insmc.ros import sim_stepping
+    """``collect_if_due``: the young generation when due, the middle one when due and time."""
+    from reconfig_insmc.ros import spare_time_gc
 
     calls = []
     fake = types.SimpleNamespace(get_count=lambda: count, collect=calls.append)
-    monkeypatch.setattr(sim_stepping, "gc", fake)
-    monkeypatch.setattr(sim_stepping, "_GC_YOUNG", 700)
-    monkeypatch.setattr(sim_stepping, "_GC_MIDDLE", 10)
-    sim_stepping._collect(spare_s)
+    monkeypatch.setattr(spare_time_gc, "gc", fake)
+    monkeypatch.setattr(spare_time_gc, "_GC_YOUNG", 700)
+    monkeypatch.setattr(spare_time_gc, "_GC_MIDDLE", 10)
+    spare_time_gc.collect_if_due(spare_s)
     assert calls == ([] if collected is None else [collected])
 
 
@@ -638,6 +643,11 @@ class _RejoinSim:
     """A simulator with joint2 lost at step 10 and a restarted node whose command is stamped."""
 
     take_module = PlantSimulator.take_module  # the simulator's own
+    record_rejoin = PlantSimulator.record_rejoin
+    add_event = PlantSimulator.add_event
+
+    def release_state(self, i):  # its states carry no torque to hold
+        pass
 
     def __init__(self, stamp_ns):
         self.names = ["joint1", "joint2"]
@@ -679,7 +689,7 @@ def test_a_restarted_node_rejoins_once_it_has_caught_up(mode, behind, rejoins):
     out again. Realtime: until it answers one of the last 10 steps, else the plant would apply
     commands computed for states long past.
     """
-    from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
+    from reconfig_insmc.ros.sim_stepping import Lockstep
 
     k = 500
     sim = _RejoinSim((k - behind) * 10**6)
@@ -702,7 +712,7 @@ def test_a_restarted_node_rejoins_only_once_the_recorder_has_matched_its_writer(
     ``command`` reader has matched the new writer, the node's commands would be applied and
     not recorded. Realtime has no pause for a restarted node, so this check is its only one.
     """
-    from reconfig_insmc.ros.sim_stepping import Lockstep, Realtime
+    from reconfig_insmc.ros.sim_stepping import Lockstep
 
     k = 500
     sim = _RejoinSim(k * 10**6)
@@ -747,6 +757,15 @@ class _LockstepSim:
     """
 
     take_module = PlantSimulator.take_module  # the simulator's own
+    record_loss = PlantSimulator.record_loss
+    record_rejoin = PlantSimulator.record_rejoin
+    add_event = PlantSimulator.add_event
+
+    def hold_state(self, i, u):  # its states carry no torque to hold
+        pass
+
+    def release_state(self, i):
+        pass
 
     def __init__(self, first, steps=12):
         from reconfig_insmc.ros.sim_assembly import ModuleSet
@@ -961,7 +980,7 @@ def test_realtime_rate_counts_the_stepping_not_the_lead_in_and_the_drain():
     """
     import time
 
-    from reconfig_insmc.ros.sim_stepping import LEAD_IN_S
+    from reconfig_insmc.ros.sim_realtime import LEAD_IN_S
 
     sim = _StepSim(0.0)
     steps = 300
@@ -1054,6 +1073,12 @@ def test_losses_are_paired_with_their_rejoins_and_a_loss_left_open_degrades_the_
 class _ReplacedSim:
     """A simulator of A whose joint2 node is running, as the arm took it (instance 'old')."""
 
+    record_loss = PlantSimulator.record_loss  # the simulator's own
+    add_event = PlantSimulator.add_event
+
+    def hold_state(self, i, u):  # its states carry no torque to hold
+        pass
+
     def __init__(self):
         from reconfig_insmc.ros.sim_assembly import ModuleSet
 
@@ -1119,3 +1144,84 @@ def test_a_node_restarted_before_the_old_one_is_found_lost_is_lost_at_once(stepp
     assert (ev.kind, ev.module, ev.t) == ("module_lost", "joint2", 0.008)
     assert "instance old" in ev.detail and "instance new" in ev.detail
     assert st.replaced(0.009) == []  # lost once
+
+
+def _port_members() -> set:
+    from reconfig_insmc.ros.stepping_port import SimulatorPort
+
+    methods = {n for n, v in vars(SimulatorPort).items() if callable(v) and n[0] != "_"}
+    return set(SimulatorPort.__annotations__) | methods
+
+
+def _sim_uses(source: str) -> tuple[set, list]:
+    """Return the simulator's attributes a stepper's source names, and its writes to it."""
+    import ast
+
+    def on_sim(node) -> bool:  # sim.x or self.sim.x
+        v = node.value
+        return isinstance(v, ast.Name) and v.id == "sim" or (
+            isinstance(v, ast.Attribute) and v.attr == "sim"
+            and isinstance(v.value, ast.Name) and v.value.id == "self"
+        )
+
+    def rooted(node) -> bool:  # sim.x, sim.x.y, sim.x[i]: anything inside the simulator
+        while isinstance(node, (ast.Attribute, ast.Subscript)):
+            if isinstance(node, ast.Attribute) and on_sim(node):
+                return True
+            node = node.value
+        return False
+
+    tree = ast.parse(source)
+    used = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and on_sim(n)}
+    writes = []
+    for n in ast.walk(tree):
+        targets = (
+            n.targets if isinstance(n, (ast.Assign, ast.Delete))
+            else [n.target] if isinstance(n, ast.AugAssign) else []
+        )
+        for t in targets:
+            for el in t.elts if isinstance(t, ast.Tuple) else [t]:
+                if rooted(el):
+                    writes.append(f"line {n.lineno}: {ast.unparse(el)}")
+    return used, writes
+
+
+def test_the_steppers_use_the_simulator_only_through_its_port_and_assign_none_of_it():
+    """
+    ``SimulatorPort`` names all the steppers take from the simulator; they change it by calls.
+
+    No assignment, augmented assignment or ``del`` inside the simulator (``sim.x = ...``,
+    ``sim.x[i] = ...``, ``del sim.x.y[n]``), and no attribute the port does not name.
+    """
+    from pathlib import Path
+
+    from reconfig_insmc.ros import sim_realtime, sim_stepping
+
+    members = _port_members()
+    for mod in (sim_stepping, sim_realtime):
+        used, writes = _sim_uses(Path(mod.__file__).read_text())
+        assert used <= members, f"{mod.__name__}: {sorted(used - members)}"
+        assert writes == [], f"{mod.__name__}: {writes}"
+    # the check itself sees a write and a name outside the port
+    used, writes = _sim_uses(
+        "sim.taken_directly = 0\nself.sim.held_u['a'] += 1\ndel sim.modules.lost[n]\n"
+        "sim.a, b = 1, 2\n"
+    )
+    assert len(writes) == 4 and "taken_directly" in used - members
+
+
+def test_the_simulator_has_every_member_of_the_steppers_port():
+    """Its methods on the class; its attributes set in its own code (``self.x = ...``)."""
+    import ast
+    import inspect
+
+    from reconfig_insmc.ros import plant_simulator
+
+    tree = ast.parse(inspect.getsource(plant_simulator.PlantSimulator))
+    assigned = {
+        t.attr for n in ast.walk(tree) if isinstance(n, (ast.Assign, ast.AnnAssign))
+        for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+        if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and t.value.id == "self"
+    }
+    have = {n for n in _port_members() if callable(getattr(PlantSimulator, n, None))}
+    assert _port_members() - have - assigned == set()
