@@ -621,11 +621,18 @@ def _fresh_controller_commands(bag, module: str, killed_pid: int, k0: int, steps
                 refs[t] = (p.positions[0], p.velocities[0], p.accelerations[0])
     assert params is not None, "the restarted node's announcement is recorded"
     ctl = controller_from_parameters(params)
+    # the torque the simulator held for the module: the effort of the last state that carried
+    # one, up to the rejoin step (the node resets its law with it: a bumpless restart)
+    held = next((float(states[t].effort[0]) for t in sorted(states, reverse=True)
+                 if t <= k0 * 1_000_000 and len(states[t].effort)), None)
     out = []
     for k in range(k0, k0 + steps):
         m = states[k * 1_000_000]
         meas = ModuleMeasurement(m.position[0], m.velocity[0], m.position[1], m.velocity[1])
-        out.append(ctl.step(meas, JointReference(*refs[k * 1_000_000]), k * 1e-3))
+        ref, t = JointReference(*refs[k * 1_000_000]), (k * 1_000_000) * 1e-9  # the node's t
+        if k == k0:
+            ctl.reset(meas, ref, t, held)
+        out.append(ctl.step(meas, ref, t))
     return out
 
 
