@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from reconfig_insmc.core.controllers import torque_estimate_clamped
+from reconfig_insmc.core.harmonic_drive import torque_estimate_clamped
 from reconfig_insmc.core.harmonic_drive import (
     HarmonicDriveOverload,
     HarmonicDriveParams,

@@ -151,14 +151,22 @@ def test_the_fixed_order_linear_algebra_solves_inverts_and_factors():
 
 
 def test_the_fixed_order_products_are_the_matrix_products():
-    """rows_dot and combine equal numpy's products to round-off, in every shape they take."""
+    """rows_dot, combine and vecmat equal numpy's products to round-off, in every shape."""
     from reconfig_insmc.core import linalg
 
     rng = np.random.default_rng(3)
     x, v = rng.normal(size=(40, 3)), rng.normal(size=3)
     np.testing.assert_allclose(linalg.rows_dot(x, v), x @ v, rtol=1e-14, atol=1e-15)
     basis, coef = rng.normal(size=(60, 6)), rng.normal(size=(6, 4))
-    np.testing.assert_allclose(linalg.combine(basis, coef), basis @ coef, rtol=1e-13, atol=1e-14)
+    out = np.empty((60, 4))
+    linalg.combine(basis, coef, out)
+    np.testing.assert_allclose(out, basis @ coef, rtol=1e-13, atol=1e-14)
+    from reconfig_insmc.core import plant_kernel
+
+    compiled = np.empty((60, 4))
+    plant_kernel.combine(basis, coef, compiled)
+    assert np.array_equal(compiled, out)  # the kernel's compiled combine: the same bits
+    assert linalg.vecmat([1.0, 2.0], [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]) == [9.0, 12.0, 15.0]
     assert linalg.matvec([[1.0, 2.0], [3.0, 4.0]], [5.0, 6.0]) == [17.0, 39.0]
     assert linalg.norm([3.0, 4.0]) == 5.0
     with pytest.raises(ValueError, match="rows of 3 entries against a vector of 2"):

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from reconfig_insmc.core.friction import friction_regressor, nominal_friction, sgn
-from reconfig_insmc.core.harmonic_drive import torque_estimate_clamped
+from reconfig_insmc.core.harmonic_drive import estimate_constants, torque_law
 from reconfig_insmc.core.law import (  # noqa: F401 (the names a law sees, re-exported)
     ControllerEvent,
     DecentralizedLaw,
@@ -160,6 +160,7 @@ class _Base(DecentralizedLaw):
     def __init__(self, nominal: NominalModel, gains: Mapping[str, Any], period: float):
         super().__init__(nominal, gains, period)
         self._hd_out = False
+        self._eq2 = estimate_constants(nominal.harmonic_drive)
 
     def reset(
         self,
@@ -172,9 +173,8 @@ class _Base(DecentralizedLaw):
         self._hd_out = False
 
     def _tau_hat(self, meas: ModuleMeasurement, theta: float, t: float) -> float:
-        tau, out = torque_estimate_clamped(
-            theta - meas.q, self.last_u, self.nominal.harmonic_drive
-        )
+        # eq. (2) with tau_w = the last command (torque_estimate_clamped, its constants bound)
+        tau, out = torque_law(theta - meas.q, self.last_u, *self._eq2)
         if out and not self._hd_out:
             self.events.append(
                 ControllerEvent(

@@ -149,6 +149,11 @@ def wave_generator_offset(tau_w: float, p: HarmonicDriveParams) -> float:
     return offset_law(tau_w, p.c_w, 1.0 / (p.gamma * p.c_w * p.k_w0))[0]
 
 
+def estimate_constants(p: HarmonicDriveParams, margin: float = 1e-3) -> tuple:
+    """Return :func:`torque_law`'s constants (cf, cfk, c_w, wg, margin) of the drive ``p``."""
+    return p.c_f, p.c_f * p.k_f0, p.c_w, 1.0 / (p.gamma * p.c_w * p.k_w0), margin
+
+
 def torque_estimate_clamped(
     dtheta: float, tau_w: float, p: HarmonicDriveParams, margin: float = 1e-3
 ) -> tuple[float, bool]:
@@ -157,9 +162,9 @@ def torque_estimate_clamped(
 
     Returns (tau_fc_hat (N m), out_of_domain). Out of domain the argument is held at
     +-(pi/2 - margin): the estimate is large but finite, and the caller records a named event.
+    The controllers bind :func:`estimate_constants` once and call :func:`torque_law`.
     """
-    return torque_law(dtheta, tau_w, p.c_f, p.c_f * p.k_f0, p.c_w,
-                      1.0 / (p.gamma * p.c_w * p.k_w0), margin)
+    return torque_law(dtheta, tau_w, *estimate_constants(p, margin))
 
 
 def torque_estimate(dtheta: float, tau_w: float, p: HarmonicDriveParams) -> float:

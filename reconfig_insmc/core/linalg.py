@@ -143,20 +143,29 @@ def rows_dot(x: np.ndarray, v: Sequence[float]) -> np.ndarray:
     return out
 
 
-def combine(basis: np.ndarray, coef: np.ndarray) -> np.ndarray:
+def combine(basis: np.ndarray, coef: np.ndarray, out: np.ndarray) -> None:
     """
-    Return ``basis @ coef`` (shapes (r, m) and (m, c)) as m elementwise multiply-adds, in order.
+    Write ``basis @ coef`` (shapes (r, m) and (m, c)) into ``out`` (r, c), summed in order.
 
-    Row i of the result is ``basis[i, 0] coef[0] + basis[i, 1] coef[1] + ...``, summed left to
-    right, the same numbers on every machine.
+    ``out[i, j] = basis[i, 0] coef[0, j] + basis[i, 1] coef[1, j] + ...``, left to right: the
+    same numbers on every machine. Plain loops on arrays: the plant's kernel compiles this very
+    function (``plant_kernel.combine``) for the references between the IK's knots.
     """
-    basis = np.asarray(basis, dtype=float)
-    coef = np.asarray(coef, dtype=float)
-    if basis.shape[1] != coef.shape[0]:
-        raise ValueError(f"combine: a basis of {basis.shape[1]} columns and {coef.shape[0]} rows")
-    out = basis[:, 0:1] * coef[0]
-    for j in range(1, coef.shape[0]):
-        out = out + basis[:, j:j + 1] * coef[j]
+    rows, m = basis.shape
+    cols = coef.shape[1]
+    for i in range(rows):
+        for j in range(cols):
+            s = basis[i, 0] * coef[0, j]
+            for k in range(1, m):
+                s = s + basis[i, k] * coef[k, j]
+            out[i, j] = s
+
+
+def vecmat(v: Sequence[float], a: Sequence[Sequence[float]]) -> list[float]:
+    """Return ``v @ a`` (a as rows) as floats, each entry summed left to right."""
+    out = [v[0] * x for x in a[0]]
+    for vk, row in zip(v[1:], a[1:]):
+        out = [o + vk * x for o, x in zip(out, row)]
     return out
 
 

@@ -67,10 +67,12 @@ import numpy as np
 
 from reconfig_insmc.core import config as _config, friction as _friction_mod
 from reconfig_insmc.core import harmonic_drive as _hd
+from reconfig_insmc.core import linalg as _linalg
 
 #: the laws compiled here, where they are written (callees registered first)
 _CALLEES = (_hd.offset_law, _hd.torsion_law)
-_LAWS = (_friction_mod.friction_law, _hd.drive_root, _hd.ripple_law, _config.ramped_sine)
+_LAWS = (_friction_mod.friction_law, _hd.drive_root, _hd.ripple_law, _config.ramped_sine,
+         _linalg.combine)
 
 
 def cache_directory() -> Path:
@@ -134,6 +136,7 @@ _friction_law = njit(_friction_mod.friction_law)  # eq. (3)
 _drive_root = njit(_hd.drive_root)  # eq. (2)'s true root
 _ripple = njit(_hd.ripple_law)  # the kinematic error and its derivative (eq. 5's ripple)
 _wall = njit(_config.ramped_sine)  # the very function of PlaneConstraint.wall
+combine = njit(_linalg.combine)  # the references between the IK's knots (KnotReference)
 
 NPAR = 18
 GAM, INV_GAM, KA, KPH = 0, 1, 2, 3

@@ -22,7 +22,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from reconfig_insmc.core import linalg
+from reconfig_insmc.core import linalg, plant_kernel as kn
 from reconfig_insmc.core.arm import build_arm_model
 from reconfig_insmc.core.config import ArmConfig
 
@@ -111,9 +111,9 @@ class ReferenceGenerator:
     def _residual(self, q: np.ndarray, val: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Task residual F(q) (m, rad) and task Jacobian A(q)."""
         J = pin.computeFrameJacobian(self.model, self.data, q, self.arm.ee_frame, WORLD)[:3]
-        A, Jt = self._A, J.T
+        A, J3 = self._A, J.tolist()
         for i, row in enumerate(self._rows):  # A[:2] = rows @ J, without BLAS
-            A[i] = linalg.rows_dot(Jt, row)
+            A[i] = linalg.vecmat(row, J3)
         return self._task_of(q) - val, A
 
     def position_residual(self, q: np.ndarray, val: np.ndarray) -> np.ndarray:
@@ -287,7 +287,8 @@ class KnotReference:
         y1, d1, a1 = gen((k0 + m) * h)
         T = self.T
         coef = np.stack([y0, T * d0, (T * T) * a0, y1, T * d1, (T * T) * a1])
-        out = linalg.combine(self._basis, coef)
+        out = np.empty((3 * m, coef.shape[1]))
+        kn.combine(self._basis, coef, out)  # basis @ coef in a fixed order (linalg.combine)
         Y, D, A = out[:m], out[m:2 * m], out[2 * m:]
         Y[0], D[0], A[0] = y0, d0, a0  # the knot itself, exactly
         mid = m // 2
