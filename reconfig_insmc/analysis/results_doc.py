@@ -92,9 +92,10 @@ def render(out: Path, fingerprint_value: str) -> str:
         "",
         "# Results",
         "",
-        "Made by `make experiments` (`python -m reconfig_insmc.analysis.results_doc`); the same "
-        "numbers on every machine (docs/benchmarks.md, \"Digits that hold on any machine\"). "
-        "The README gives the short table and what it means.",
+        "Made by `make experiments` (`python -m reconfig_insmc.analysis.results_doc`); the "
+        "numbers do not depend on the BLAS kernel a processor gets (docs/benchmarks.md, "
+        "\"Digits that hold on any machine\"). The README gives the short table and what it "
+        "means.",
         "",
         _demoted(metrics),
         "",
