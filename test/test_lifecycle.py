@@ -99,6 +99,7 @@ def test_deactivate_takes_a_module_out_of_the_running_arm_and_activate_brings_it
         ("get", "active"), ("deactivate", True), ("get", "inactive"), ("activate", True),
         ("get", "active"),
     ], replies
+    assert (cli.out / "metrics.json").exists(), f"exit {code}\n{logs}"
     metrics = json.loads((cli.out / "metrics.json").read_text())
     events = metrics["events"]
     lost = [e for e in events if e["kind"] == "module_lost"]

@@ -24,6 +24,7 @@ from reconfig_insmc.core.module_params import (  # noqa: E402
     controller_from_parameters,
     module_parameters,
 )
+from reconfig_insmc.core.step_clock import StepClock  # noqa: E402
 from reconfig_insmc.ros import cdr  # noqa: E402
 from reconfig_insmc.ros.module_controller import ModuleController  # noqa: E402
 
@@ -43,6 +44,7 @@ def _node():
         _last_u=float("nan"), _events_sent=0, episodes=0, sent=[], warnings=[],
         _command=cdr.joint_state_layout(["joint1_motor"], 0, 0, 1),
         kind="insmc", failure="", _needs_reset=True, _overrun=0, _announce_on=False,
+        _step_clock=StepClock(cfg.simulation.control_period),
         active=True, held_torque=None, _held_ns=-1, _fresh=False,
         pub_announce=object(),
     )

@@ -113,41 +113,46 @@ def test_a_placement_that_is_a_copy_is_not_taken_for_a_view():
         assert np.array_equal(gen.end_effector(gen.q), slow.end_effector(slow.q))
 
 
-def test_the_fixed_order_linear_algebra_solves_inverts_and_factors():
+def test_the_fixed_order_linear_algebra_solves_and_factors():
     """
-    Check linalg's solve, inverse and determinant: closed forms and their defining identities.
+    Check linalg's LU solve and determinant: closed forms and their defining identities.
 
-    A x = b to round-off, A A^-1 = I, det of a product of a permutation, a unit lower and an
-    upper triangular factor (their known determinants), and Cramer's rule for 2 x 2.
+    A x = b to round-off, det of a product of a permutation, a unit lower and an upper
+    triangular factor (their known determinants), Cramer's rule for 2 x 2; the compiled
+    functions (the IK's) give the very numbers of the Python source they are compiled from.
     """
-    from reconfig_insmc.core import linalg
+    from reconfig_insmc.core import linalg, plant_kernel as kn
+
+    def solve(a, b, lib):
+        lu, perm, sign = lib.lu_factor(np.asarray(a, dtype=float))
+        assert sign != 0.0
+        return lib.lu_solve(lu, perm, np.asarray(b, dtype=float))
+
+    def det(m, lib):
+        lu, _, sign = lib.lu_factor(np.asarray(m, dtype=float))
+        return lib.lu_det(lu, sign)
 
     rng = np.random.default_rng(7)
     for n in (2, 3, 6):
         for _ in range(20):
             a = rng.normal(size=(n, n))
             b = rng.normal(size=n)
-            x = np.array(linalg.solve(a.tolist(), b.tolist()))
+            x = solve(a, b, kn)
+            assert np.array_equal(x, solve(a, b, linalg))
             np.testing.assert_allclose(a @ x, b, rtol=0, atol=1e-11 * np.abs(a).sum())
-            inv = np.array(linalg.inverse(a.tolist()))
-            np.testing.assert_allclose(a @ inv, np.eye(n), rtol=0, atol=1e-10 * np.abs(a).sum())
             lower = np.tril(rng.normal(size=(n, n)), -1) + np.eye(n)
             upper = np.triu(rng.normal(size=(n, n)))
             perm = np.eye(n)[rng.permutation(n)]
             sign = round(float(np.linalg.det(perm)))  # +-1 exactly
             m = perm @ lower @ upper
             want = sign * float(np.prod(np.diag(upper)))
-            assert linalg.det(m.tolist()) == pytest.approx(want, rel=1e-9)
+            assert det(m, kn) == pytest.approx(want, rel=1e-9) and det(m, kn) == det(m, linalg)
     a, b, c, d = 3.0, -2.0, 5.0, 7.0
-    assert linalg.det([[a, b], [c, d]]) == pytest.approx(a * d - b * c, rel=1e-15)
-    assert linalg.solve([[a, b], [c, d]], [1.0, 2.0]) == pytest.approx(
+    assert det([[a, b], [c, d]], kn) == pytest.approx(a * d - b * c, rel=1e-15)
+    assert solve([[a, b], [c, d]], [1.0, 2.0], kn) == pytest.approx(
         [(d - 2.0 * b) / (a * d - b * c), (2.0 * a - c) / (a * d - b * c)], rel=1e-14)
-    singular = [[1.0, 1.0], [1.0, 1.0]]
-    assert linalg.det(singular) == 0.0
-    with pytest.raises(linalg.SingularMatrixError):
-        linalg.solve(singular, [1.0, 1.0])
-    with pytest.raises(linalg.SingularMatrixError):
-        linalg.inverse([[math.nan, 0.0], [0.0, 1.0]])
+    for bad in ([[1.0, 1.0], [1.0, 1.0]], [[math.nan, 0.0], [0.0, 1.0]]):  # singular, not finite
+        assert kn.lu_factor(np.array(bad))[2] == 0.0 == linalg.lu_factor(np.array(bad))[2]
 
 
 def test_the_fixed_order_products_are_the_matrix_products():

@@ -16,7 +16,6 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from reconfig_insmc.core.controllers import _Base
-from reconfig_insmc.core.friction import nominal_friction
 from reconfig_insmc.core.law import (
     JointReference,
     ModuleMeasurement,
@@ -66,13 +65,9 @@ class PIDController(_Base):
         nom = self.nominal
         gamma = nom.gear_ratio
         binv = nom.rotor_inertia * gamma
-        theta = meas.theta_m / gamma
-        dtheta = meas.dtheta_m / gamma
+        theta, dtheta, fhat, tau_hat = self._nominal_terms(meas, t)
         e = theta - ref.position
         de = dtheta - ref.velocity
-        fr = nom.friction
-        fhat = nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
-        tau_hat = self._tau_hat(meas, theta, t)
         if self.seed is not None:  # a bumpless restart: z(0) makes u the held torque
             self.z = ((fhat + tau_hat / gamma - self.seed) / binv + ref.acceleration
                       - self.kd * de - self.kp * e) / self.ki

@@ -172,6 +172,20 @@ class _Base(DecentralizedLaw):
         super().reset(meas, ref, t, held_torque)  # type: ignore[arg-type]
         self._hd_out = False
 
+    def _nominal_terms(self, meas: ModuleMeasurement, t: float) -> tuple[float, ...]:
+        """
+        Return (theta, dtheta, f_hat, tau_fc_hat): what every model-based law starts from.
+
+        The motor-side angle and rate referred to the link (rad, rad/s), eq. (24)'s nominal
+        friction and eq. (2)'s drive torque estimate (N m, :meth:`_tau_hat`).
+        """
+        gamma = self.nominal.gear_ratio
+        theta = meas.theta_m / gamma
+        dtheta = meas.dtheta_m / gamma
+        fr = self.nominal.friction
+        fhat = nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
+        return theta, dtheta, fhat, self._tau_hat(meas, theta, t)
+
     def _tau_hat(self, meas: ModuleMeasurement, theta: float, t: float) -> float:
         # eq. (2) with tau_w = the last command (torque_estimate_clamped, its constants bound)
         tau, out = torque_law(theta - meas.q, self.last_u, *self._eq2)
@@ -315,8 +329,7 @@ class INSMCController(_Base):
         g, nom, h = self.g, self.nominal, self.h
         gamma = nom.gear_ratio
         binv = nom.rotor_inertia * gamma  # 1/b
-        theta = meas.theta_m / gamma
-        dtheta = meas.dtheta_m / gamma
+        theta, dtheta, fhat, tau_hat = self._nominal_terms(meas, t)
         # surfaces, eq. (7)-(18)
         e1 = theta - ref.position
         de1 = dtheta - ref.velocity
@@ -331,17 +344,15 @@ class INSMCController(_Base):
         s2 = e2 + self.z2
         # u0: friction compensation, eq. (24)-(28)
         fr = nom.friction
-        fhat = nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
         Y = friction_regressor(dtheta, fr.f_s, fr.f_tau)
         u01 = -g.uncertainty_bound_nm * sat(s2 / g.epsilon_boundary)
         yu = 0.0
-        for n in range(4):
-            u02 = -g.adaptation_gain[n] * self.w[n]
-            u03 = -g.rho_n[n] * sat(Y[n] * s2 / g.epsilon_pn[n])
-            yu += Y[n] * (u02 + u03)
+        for y, gain, w, rho, eps in zip(Y, g.adaptation_gain, self.w, g.rho_n, g.epsilon_pn):
+            u02 = -gain * w
+            u03 = -rho * sat(y * s2 / eps)
+            yu += y * (u02 + u03)
         u0 = fhat + u01 + yu
         # u1: harmonic-drive torque and surface terms, eq. (29) corrected
-        tau_hat = self._tau_hat(meas, theta, t)
         drive = (g.sigma1 - g.sigma2) * g.epsilon1 * sech2 * (g.sigma1 * th + ref.velocity)
         reach = g.k3 * sat(s2 / g.epsilon_s)
         u1 = tau_hat / gamma + binv * (-(g.k1 - g.k2) * de1 + drive - reach)
@@ -361,13 +372,11 @@ class INSMCController(_Base):
         )
         if self.saturated and self._conditional:  # anti-windup: conditional integration
             if s2 * u_raw >= 0.0:  # w's increment moves u by -Gamma Y^2 s2 h: toward 0
-                for n in range(4):
-                    self.w[n] += h * Y[n] * s2
+                self.w = [w + h * y * s2 for w, y in zip(self.w, Y)]
             if phi2 * u_raw >= 0.0:  # v's moves u by -(1/b) kappa2 phi2 h
                 self.v += h * self.kappa2 * phi2
         else:
-            for n in range(4):
-                self.w[n] += h * Y[n] * s2
+            self.w = [w + h * y * s2 for w, y in zip(self.w, Y)]
             self.v += h * self.kappa2 * phi2
         self.last_u = u
         return u
@@ -404,14 +413,10 @@ class SMCController(_Base):
         nom, g = self.nominal, self.g
         gamma = nom.gear_ratio
         binv = nom.rotor_inertia * gamma
-        theta = meas.theta_m / gamma
-        dtheta = meas.dtheta_m / gamma
+        theta, dtheta, fhat, tau_hat = self._nominal_terms(meas, t)
         e = theta - ref.position
         de = dtheta - ref.velocity
         s = de + g.lam * e
-        fr = nom.friction
-        fhat = nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
-        tau_hat = self._tau_hat(meas, theta, t)
         u_raw = (
             fhat + tau_hat / gamma + binv * (ref.acceleration - g.lam * de) - g.gain_nm * sgn(s)
         )

@@ -8,8 +8,9 @@ in its last bits from one machine to another, and a switching law (SMC) amplifie
 round-off into visibly different runs. Everything the simulation loop, its outputs and its
 metrics compute with vectors of at most a few dozen entries goes through this module instead:
 
-* on Python floats (lists), the solve, the determinant and the inverse by Gaussian elimination
-  with partial pivoting, and matrix-vector products, each sum taken left to right;
+* the solve and the determinant by Gaussian elimination with partial pivoting, in plain loops
+  on arrays that the plant's kernel compiles (:func:`lu_factor`, :func:`lu_solve`), and
+  products of Python floats (lists), each sum taken left to right;
 * on numpy arrays, products written as elementwise multiplies and adds in a fixed order
   (:func:`rows_dot`, :func:`combine`): IEEE rounds each elementwise operation exactly,
   whatever SIMD width numpy's loops use, and numpy never fuses a multiply with an add.
@@ -26,86 +27,72 @@ from typing import Sequence
 import numpy as np
 
 
-class SingularMatrixError(ArithmeticError):
-    """A zero (or non-finite) pivot in the elimination: the matrix is singular or not finite."""
-
-
-def lu_factor(a: Sequence[Sequence[float]]) -> tuple[list[list[float]], list[int], float]:
+def lu_factor(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """
     Return (LU, perm, sign): Gaussian elimination with partial pivoting of the square ``a``.
 
     ``LU`` holds U on and above its diagonal and the multipliers of L (unit diagonal) below it,
-    for the rows of ``a`` in the order ``perm``; ``sign`` is the permutation's sign (+-1).
-    Raises :class:`SingularMatrixError` on a pivot that is zero or not finite.
+    for the rows of ``a`` in the order ``perm``; ``sign`` is the permutation's sign (+-1). The
+    pivot of a column is its first entry of largest magnitude. ``sign`` is 0.0 when a pivot is
+    zero or not finite (the matrix is singular or not finite: :func:`lu_solve` must not be
+    called then). Plain loops on arrays: the plant's kernel compiles this very function
+    (``plant_kernel.lu_factor``) for the inverse kinematics.
     """
-    lu = [[float(x) for x in row] for row in a]
-    n = len(lu)
-    perm = list(range(n))
+    n = a.shape[0]
+    lu = a.copy()
+    perm = np.arange(n)
     sign = 1.0
     for k in range(n):
-        p = max(range(k, n), key=lambda i: abs(lu[i][k]))
-        piv = lu[p][k]
+        p, best = k, abs(lu[k, k])
+        for i in range(k + 1, n):
+            v = abs(lu[i, k])
+            if v > best:
+                p, best = i, v
+        piv = lu[p, k]
         if piv == 0.0 or not math.isfinite(piv):
-            raise SingularMatrixError(f"pivot {piv!r} in column {k}: the matrix is singular")
+            return lu, perm, 0.0
         if p != k:
-            lu[k], lu[p] = lu[p], lu[k]
+            for j in range(n):
+                lu[k, j], lu[p, j] = lu[p, j], lu[k, j]
             perm[k], perm[p] = perm[p], perm[k]
             sign = -sign
-        rk = lu[k]
         for i in range(k + 1, n):
-            ri = lu[i]
-            m = ri[k] / piv
-            ri[k] = m
+            m = lu[i, k] / piv
+            lu[i, k] = m
             for j in range(k + 1, n):
-                ri[j] -= m * rk[j]
+                lu[i, j] = lu[i, j] - m * lu[k, j]
     return lu, perm, sign
 
 
-def lu_solve(factor: tuple[list[list[float]], list[int], float], b: Sequence[float]) -> list:
-    """Solve ``a x = b`` from :func:`lu_factor` of ``a``: forward, then back substitution."""
-    lu, perm, _ = factor
-    n = len(lu)
-    x = [float(b[p]) for p in perm]
+def lu_solve(lu: np.ndarray, perm: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    Solve ``a x = b`` from :func:`lu_factor` of ``a``: forward, then back substitution.
+
+    Each sum is taken left to right. Compiled as ``plant_kernel.lu_solve``.
+    """
+    n = lu.shape[0]
+    x = np.empty(n)
+    for i in range(n):
+        x[i] = b[perm[i]]
     for i in range(n):  # L z = P b
-        row, s = lu[i], x[i]
+        s = x[i]
         for j in range(i):
-            s -= row[j] * x[j]
+            s = s - lu[i, j] * x[j]
         x[i] = s
     for i in range(n - 1, -1, -1):  # U x = z
-        row, s = lu[i], x[i]
+        s = x[i]
         for j in range(i + 1, n):
-            s -= row[j] * x[j]
-        x[i] = s / row[i]
+            s = s - lu[i, j] * x[j]
+        x[i] = s / lu[i, i]
     return x
 
 
-def solve(a: Sequence[Sequence[float]], b: Sequence[float]) -> list[float]:
-    """Return x with ``a x = b`` (a square, as rows); raises :class:`SingularMatrixError`."""
-    return lu_solve(lu_factor(a), b)
-
-
-def lu_det(factor: tuple[list[list[float]], list[int], float]) -> float:
+def lu_det(lu: np.ndarray, sign: float) -> float:
     """Return the determinant from :func:`lu_factor`: the permutation's sign times the pivots."""
-    lu, _, out = factor
-    for i, row in enumerate(lu):
-        out *= row[i]
+    out = sign
+    for i in range(lu.shape[0]):
+        out *= lu[i, i]
     return out
-
-
-def det(a: Sequence[Sequence[float]]) -> float:
-    """Return the determinant of the square ``a`` (rows); 0 if singular, NaN if not finite."""
-    try:
-        return lu_det(lu_factor(a))
-    except SingularMatrixError:
-        return 0.0 if all(math.isfinite(x) for row in a for x in row) else math.nan
-
-
-def inverse(a: Sequence[Sequence[float]]) -> list[list[float]]:
-    """Return the inverse of the square ``a`` (rows); raises :class:`SingularMatrixError`."""
-    factor = lu_factor(a)
-    n = len(factor[0])
-    cols = [lu_solve(factor, [1.0 if i == j else 0.0 for i in range(n)]) for j in range(n)]
-    return [[cols[j][i] for j in range(n)] for i in range(n)]
 
 
 def matvec(a: Sequence[Sequence[float]], x: Sequence[float]) -> list[float]:

@@ -72,7 +72,7 @@ from reconfig_insmc.core import linalg as _linalg
 #: the laws compiled here, where they are written (callees registered first)
 _CALLEES = (_hd.offset_law, _hd.torsion_law)
 _LAWS = (_friction_mod.friction_law, _hd.drive_root, _hd.ripple_law, _config.ramped_sine,
-         _linalg.combine)
+         _linalg.combine, _linalg.lu_factor, _linalg.lu_solve, _linalg.lu_det)
 
 
 def cache_directory() -> Path:
@@ -137,6 +137,9 @@ _drive_root = njit(_hd.drive_root)  # eq. (2)'s true root
 _ripple = njit(_hd.ripple_law)  # the kinematic error and its derivative (eq. 5's ripple)
 _wall = njit(_config.ramped_sine)  # the very function of PlaneConstraint.wall
 combine = njit(_linalg.combine)  # the references between the IK's knots (KnotReference)
+lu_factor = njit(_linalg.lu_factor)  # the IK's solves (InverseKinematics)
+lu_solve = njit(_linalg.lu_solve)
+lu_det = njit(_linalg.lu_det)
 
 NPAR = 18
 GAM, INV_GAM, KA, KPH = 0, 1, 2, 3

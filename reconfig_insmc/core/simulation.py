@@ -33,6 +33,7 @@ from reconfig_insmc.core.law import (
     checked_torque,
 )
 from reconfig_insmc.core.plant import Plant, PlantEvent, SimulationAborted
+from reconfig_insmc.core.step_clock import StepClock, wall_clock
 from reconfig_insmc.core.trajectory import KnotReference, ReferenceGenerator
 
 TIMESERIES_FORMAT = "reconfig_insmc.timeseries/1"
@@ -365,6 +366,7 @@ class ClosedLoop(SimulationCore):
         self.controllers = [module_law(m, kind, self.h) for m in cfg.modules]
         self.law_names = [c.kind for c in self.controllers]
         self.overruns: list[PlantEvent | None] = [None] * cfg.n
+        self.clock = StepClock(self.h)
 
     def reset_laws(self, meas: list[ModuleMeasurement], refs: list[JointReference], t: float):
         """Start every module's law (:meth:`DecentralizedLaw.reset`) at t (s)."""
@@ -386,26 +388,29 @@ class ClosedLoop(SimulationCore):
         """
         Return every module's torque (N m) at t (s); raise SimulationAborted if a law fails.
 
-        A step longer than the period in wall time that also took longer in this thread's
-        processor time (a preempted step is no overrun) gives ``controller_overrun``.
+        A step that took longer than the period in this thread's processor time (a preempted
+        step is no overrun: :class:`~reconfig_insmc.core.step_clock.StepClock`) gives
+        ``controller_overrun``.
         """
         out = []
-        clock, h = time.perf_counter, self.h
-        c0 = time.thread_time()
-        w0 = clock()
-        for i, (c, m, r) in enumerate(zip(self.controllers, meas, refs)):
+        clock, h = self.clock, self.h
+        clock.tick()
+        w0 = wall_clock()
+        for c, m, r in zip(self.controllers, meas, refs):  # module i = len(out)
             try:
                 u = c.step(m, r, t)
             except Exception as exc:  # MeasurementError too: a non-finite input is named
-                self._failed(i, t, f"step raised {type(exc).__name__}: {exc}")
+                self._failed(len(out), t, f"step raised {type(exc).__name__}: {exc}")
             if u.__class__ is not float or u - u != 0.0:
                 try:
-                    u = checked_torque(self.law_names[i], u)
+                    u = checked_torque(self.law_names[len(out)], u)
                 except LawFailure as exc:
-                    self._failed(i, t, exc.problem)
-            w1 = clock()
-            if w1 - w0 > h and time.thread_time() - c0 > h:
-                self._overrun(i, t, w1 - w0)
+                    self._failed(len(out), t, exc.problem)
+            w1 = wall_clock()
+            if w1 - w0 > h:
+                took = clock.overran(w0, w1)
+                if took is not None:
+                    self._overrun(len(out), t, took)
             w0 = w1
             out.append(u)
         return out
@@ -417,8 +422,8 @@ class ClosedLoop(SimulationCore):
                 t,
                 "controller_overrun",
                 self.cfg.modules[i].name,
-                f"law {self.law_names[i]!r}: a step took {took * 1e3:.3g} ms, longer than the "
-                f"control period ({self.h * 1e3:g} ms)",
+                f"law {self.law_names[i]!r}: a step took {took * 1e3:.3g} ms of processor time, "
+                f"longer than the control period ({self.h * 1e3:g} ms)",
             )
             self.plant.events.append(ev)
         else:

@@ -134,8 +134,9 @@ class ReferenceGenerator:
         """
         Newton's method on the task at time t; (q, task Jacobian A at q).
 
-        Each step solves ``A dq = F`` by :func:`linalg.solve` (no LAPACK, the same numbers on
-        every machine). A non-finite residual, or a singular A, is an :class:`IKError`.
+        Each step solves ``A dq = F`` by :func:`linalg.lu_factor` and :func:`linalg.lu_solve`,
+        compiled (no LAPACK, the same numbers on every machine). A non-finite residual, or a
+        singular A, is an :class:`IKError`.
         """
         q = self._predict(t)
         for _ in range(self.max_iter):
@@ -145,10 +146,10 @@ class ReferenceGenerator:
                 raise IKError(f"non-finite task residual at t = {t:.4f} s, q = {q}")
             if max(map(abs, Fl)) < self.tol:
                 break
-            try:
-                q = q - np.array(linalg.solve(A.tolist(), Fl))
-            except linalg.SingularMatrixError:
-                raise IKError(f"singular task Jacobian at t = {t:.4f} s, q = {q}") from None
+            lu, perm, sign = kn.lu_factor(A)
+            if sign == 0.0:
+                raise IKError(f"singular task Jacobian at t = {t:.4f} s, q = {q}")
+            q = q - kn.lu_solve(lu, perm, F)
         else:
             raise IKError(
                 f"inverse kinematics did not converge at t = {t:.4f} s "
@@ -174,17 +175,14 @@ class ReferenceGenerator:
         # a singular task matrix means the path crosses a singularity of the arm
         rows = A.tolist()
         scale = math.prod(math.sqrt(sum(a * a for a in row)) for row in rows)
-        try:
-            factor = linalg.lu_factor(rows)
-            det = abs(linalg.lu_det(factor))
-        except linalg.SingularMatrixError:  # a zero or non-finite pivot
-            factor, det = None, math.nan
+        lu, perm, sign = kn.lu_factor(A)
+        det = abs(kn.lu_det(lu, sign)) if sign != 0.0 else math.nan  # 0.0: a bad pivot
         if not det > 1e-8 * scale:
             raise IKError(
                 f"task Jacobian is near-singular at t = {t:.4f} s "
                 f"(|det| / row norms = {det / scale:.3g})"
             )
-        dq = np.array(linalg.lu_solve(factor, rate.tolist()))
+        dq = kn.lu_solve(lu, perm, rate)
         pin.forwardKinematics(self.model, self.data, q, dq, self._zeros)
         drift = pin.getFrameClassicalAcceleration(
             self.model, self.data, self.arm.ee_frame, WORLD
@@ -192,7 +190,7 @@ class ReferenceGenerator:
         accl = acc.tolist()
         for i, row in enumerate(self._rows):
             accl[i] -= linalg.dot(row, drift)
-        ddq = np.array(linalg.lu_solve(factor, accl))
+        ddq = kn.lu_solve(lu, perm, np.array(accl))
         self._last = (t, q, dq, ddq)
         return q, dq, ddq
 

@@ -59,6 +59,7 @@ from reconfig_insmc.core.module_params import (
     mounting,
     parameter_defaults,
 )
+from reconfig_insmc.core.step_clock import StepClock, wall_clock
 
 NODE_NAME = "module_controller"
 ANNOUNCED = "module announcement"  #: message of an announcement of a module that is running
@@ -167,6 +168,7 @@ class ModuleController(LifecycleNode):
         self._declared = rc.declare_parameters(self, node_parameters(), ParameterError)
         self.module = self._declared["module"] or self.get_namespace().strip("/").split("/")[-1]
         self.configure_error: ParameterError | None = None  # why the last configure failed
+        self.activate_error = ""  # why the last activate failed
         self.active = False  # answering states (the lifecycle state ``active``)
         self.instance = ""  # one per activation: the simulator tells a rejoin by it
         self.held_torque: float | None = None  # see on_state
@@ -187,7 +189,8 @@ class ModuleController(LifecycleNode):
         if not ok:
             raise self.configure_error or ParameterError("configure failed")
         if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
-            raise ParameterError(f"module {self.module}: activate failed")
+            why = f": {self.activate_error}" if self.activate_error else ""
+            raise ParameterError(f"module {self.module}: activate failed{why}")
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         """Validate the parameters, build the law, and make the topics and the timers."""
@@ -211,6 +214,7 @@ class ModuleController(LifecycleNode):
         self._needs_reset = True  # the law is reset at the first step of each episode
         self.failure = ""  # why the law failed (the module then sends no more commands)
         self._overrun = 0  # steps slower than the control period (processor time)
+        self._step_clock = StepClock(self.controller.h)
         self.mount = mounting(params)
         self._last_tau_ns = -1
         self._fresh = False  # the law starts afresh at the next step (activated again)
@@ -261,6 +265,15 @@ class ModuleController(LifecycleNode):
             )
 
     def on_activate(self, state) -> TransitionCallbackReturn:
+        """Activate (:meth:`_activate`); a failure is kept in ``activate_error`` and logged."""
+        try:
+            return self._activate()
+        except Exception as exc:  # rclpy would turn it into ERROR without a word
+            self.activate_error = f"{type(exc).__name__}: {exc}"
+            self.get_logger().error(f"activate: {self.activate_error}")
+            return TransitionCallbackReturn.FAILURE
+
+    def _activate(self) -> TransitionCallbackReturn:
         """
         Join the arm: announce the module as a new instance, and answer states from now on.
 
@@ -468,9 +481,10 @@ class ModuleController(LifecycleNode):
             if self._needs_reset:  # bumpless after a hold: the held torque (docs/controllers.md)
                 law.reset(meas, ref, t, self._held_at(k_ns))
                 self._needs_reset = False
-            c0 = time.thread_time()
+            self._step_clock.tick()
+            w0 = wall_clock()
             u = law.step(meas, ref, t)
-            took = time.thread_time() - c0
+            took = self._step_clock.overran(w0, wall_clock())
             u = checked_torque(self.kind, u)
         except MeasurementError as exc:
             self.warn(f"refused step at {k_ns * 1e-9:.4f} s: {exc}", level=DiagnosticStatus.ERROR)
@@ -481,7 +495,7 @@ class ModuleController(LifecycleNode):
         except Exception as exc:  # a law is the user's code: its failure is an event
             self.law_failed(t, f"{type(exc).__name__}: {exc}")
             return
-        if took > law.h:
+        if took is not None:
             self._overrun += 1
             if self._overrun == 1:
                 self.warn(
