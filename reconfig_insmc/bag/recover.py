@@ -25,6 +25,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
 
+from reconfig_insmc.bag import bag_info as info_file  # the metadata a recovery writes again
 from reconfig_insmc.bag.mcap_common import (
     bag_file_names,
     check_magic,
@@ -43,14 +44,6 @@ from reconfig_insmc.bag.mcap_common import (
 from reconfig_insmc.bag.qos_yaml import normalize_qos_yaml
 from reconfig_insmc.bag.scan import intact_scan, scan_stream
 from reconfig_insmc.bag.writer import DEFAULT_CHUNK_SIZE, Rosbag2McapWriter
-from reconfig_insmc.bag.bag_info import (
-    bag_info_dict,
-    METADATA_RECORD_KEY,
-    METADATA_RECORD_NAME,
-    NO_MESSAGE_TIME,
-    topic_entry,
-    write_metadata_file,
-)
 
 __all__ = ["backup_path", "custom_data_from", "recover_mcap", "recover_recording"]
 
@@ -84,7 +77,7 @@ def recover_mcap(
         if described is not None:
             info, count = described
             if not (src.parent / METADATA_FILE).exists():
-                write_metadata_file(src.parent, info)
+                info_file.write_metadata_file(src.parent, info)
             return count
     check_magic(src)
 
@@ -113,7 +106,7 @@ def recover_mcap(
         except OSError:
             pass
         raise
-    write_metadata_file(dst.parent, info)
+    info_file.write_metadata_file(dst.parent, info)
     return saved
 
 
@@ -141,7 +134,7 @@ def _copy_intact_records(src: Path, writer: Rosbag2McapWriter) -> int:
         elif isinstance(record, Channel):
             pending[record.id] = record
         elif isinstance(record, Metadata):
-            if record.name == METADATA_RECORD_NAME:
+            if record.name == info_file.METADATA_RECORD_NAME:
                 writer.update_custom_data(custom_data_from([record]))
             else:
                 writer.add_metadata(record.name, dict(record.metadata))
@@ -174,14 +167,14 @@ def _describe_complete(file: Path) -> Optional[Tuple[Dict[str, Any], int]]:
         return None
     stats = summary.statistics
     count = stats.message_count
-    start = stats.message_start_time if count else NO_MESSAGE_TIME
+    start = stats.message_start_time if count else info_file.NO_MESSAGE_TIME
     duration = stats.message_end_time - stats.message_start_time if count else 0
     topics = []
     for channel_id, channel in summary.channels.items():
         schema = summary.schemas.get(channel.schema_id)
         _, qos = normalize_qos_yaml(channel.metadata.get(QOS_KEY, ""))
         topics.append(
-            topic_entry(
+            info_file.topic_entry(
                 channel.topic,
                 schema.name if schema is not None else "",
                 channel.message_encoding,
@@ -190,7 +183,7 @@ def _describe_complete(file: Path) -> Optional[Tuple[Dict[str, Any], int]]:
                 stats.channel_message_counts.get(channel_id, 0),
             )
         )
-    return bag_info_dict(file.name, count, start, duration, topics, custom), count
+    return info_file.bag_info_dict(file.name, count, start, duration, topics, custom), count
 
 
 def custom_data_from(records: Iterable[Metadata]) -> Dict[str, str]:
@@ -198,10 +191,11 @@ def custom_data_from(records: Iterable[Metadata]) -> Dict[str, str]:
     custom: Dict[str, str] = {}
     try:
         for record in records:
-            if record.name != METADATA_RECORD_NAME:
+            if record.name != info_file.METADATA_RECORD_NAME:
                 continue
             try:
-                loaded = yaml.safe_load(record.metadata.get(METADATA_RECORD_KEY, "")) or {}
+                text = record.metadata.get(info_file.METADATA_RECORD_KEY, "")
+                loaded = yaml.safe_load(text) or {}
                 custom = {str(k): str(v) for k, v in (loaded.get("custom_data") or {}).items()}
             except (yaml.YAMLError, AttributeError):
                 continue
