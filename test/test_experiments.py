@@ -10,15 +10,17 @@ import numpy as np
 import pytest
 
 from reconfig_insmc.core.controllers import INSMCGains, SMCGains
-from reconfig_insmc.analysis.experiments import (
+from reconfig_insmc.analysis.report_tables import (
     HELD_OFFSET_FRACTION,
     HELD_OFFSET_MIN_RAD,
-    SMC_GAIN_GRID,
     claims,
+    held_offsets,
+)
+from reconfig_insmc.analysis.experiments import (
+    SMC_GAIN_GRID,
     constraint_jacobian,
     constraint_tie,
     friction_estimates,
-    held_offsets,
     metrics_for,
     sliding_ratio,
     sliding_thresholds,

@@ -249,7 +249,8 @@ def test_a_module_law_that_is_not_installed_is_named(tmp_path):
 
 
 def test_every_law_stands_beside_the_others_in_the_metrics_table():
-    from reconfig_insmc.analysis.experiments import metrics_for, metrics_table
+    from reconfig_insmc.analysis.experiments import metrics_for
+    from reconfig_insmc.analysis.report_tables import metrics_table
     from reconfig_insmc.core.simulation import simulate
 
     cfg_a = load_arm_config("a")  # with the gains of every law installed now
