@@ -14,6 +14,9 @@ too.
 Outputs (docs/outputs.md): ``runs.csv`` (one row per sample and controller), ``summary.json``
 (median, p5, p95 per controller and metric, and the paired fraction of samples where INSMC does
 better; the same bytes for the same seed whatever ``jobs``) and ``fig5_montecarlo.png``.
+
+Why one file of this length: the draws, the per-sample run and the summary are one study's,
+and ``sweep`` and ``compare`` reuse the first two as they are.
 """
 
 from __future__ import annotations

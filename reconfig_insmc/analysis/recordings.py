@@ -7,6 +7,10 @@ ddq_ref, u, tau_fc, lambda, phi, dphi, ee, ee_ref; one row per control step, sor
 from the topics of docs/interfaces.md, using the run description that the recorder stores as
 the MCAP metadata record ``reconfig_insmc.run``.
 :func:`plot_mcap` draws the figures of one recording and writes its ``metrics.json``.
+
+Why one file of this length: reading a recording back into the in-process arrays needs the
+whole topic layout of docs/interfaces.md in one place, and the figures and metrics read only
+those arrays.
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ of one law on one plant, and a :class:`StudySpec` naming what decides the runs. 
 
 Seeds never come from the scheduling: each task carries its seed, computed from its sample
 index by the study (``SeedSequence(root).spawn``, see ``montecarlo.sample_seed``).
+
+Why one file of this length: the engine's parts (executors, the journal, resume, progress)
+share the task and row formats, and every study goes through all of them.
 """
 
 from __future__ import annotations

@@ -48,6 +48,9 @@ Numba caches compiled code on disk, but it checks only the file of each function
 not the files of the functions inlined into it. So the cache lives in a directory named by a
 digest of the source of every function compiled here (:func:`cache_directory`): a change to
 any of the laws, wherever it is written, compiles anew.
+
+Why one file of this length: numba compiles what one module defines together, and the
+compiled cache is keyed by this file's digest; the stages share one work-array layout.
 """
 
 from __future__ import annotations

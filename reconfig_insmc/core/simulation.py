@@ -7,6 +7,10 @@ the two can be compared number for number:
 1. at step k (t_k = k h): the plant's measurements and the task's references for every module;
 2. each module's controller maps its own measurement and reference to a motor torque u_k;
 3. the plant integrates from t_k to t_{k+1} with u_k held.
+
+Why one file of this length: the loop's parts (the reference track, the recorder, the
+closed loop and :func:`simulate`) are the one sequence that both the in-process run and the
+ROS simulator step through; they change together.
 """
 
 from __future__ import annotations

@@ -31,6 +31,9 @@ Usage (the JSON must reach rcl as a YAML *string*, hence the quotes; see :func:`
 
     python -m reconfig_insmc.ros.mcap_recorder --ros-args -p output:=runs/x/bag \\
         -p "modules:=[joint1,joint2]" -p "run_meta:='{\\"config\\": \\"a\\"}'"
+
+Why one file of this length: it is one node, its subscriptions, its stamps and its
+shutdown protocol (the counts it waits for); the writing is :mod:`reconfig_insmc.bag`'s.
 """
 
 from __future__ import annotations

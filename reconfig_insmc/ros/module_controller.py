@@ -24,6 +24,9 @@ shutdown through ``~/change_state``; docs/interfaces.md, "Managed module nodes")
 Leaving: on SIGINT or SIGTERM the node shuts down: it publishes a last announcement with
 message ``leaving`` (the simulator takes the module out of the arm and re-assembles it), then
 exits 0.
+
+Why one file of this length: it is one lifecycle node, its transitions, its callbacks and the
+state they share; the law itself is the core's (:mod:`reconfig_insmc.core.law`).
 """
 
 from __future__ import annotations

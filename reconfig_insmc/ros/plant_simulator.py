@@ -14,6 +14,10 @@ modes share), :mod:`~reconfig_insmc.ros.sim_realtime` (realtime),
 (episodes, events). Interface: docs/interfaces.md.
 
     plant_simulator --ros-args -p config:=a -p mode:=lockstep -p duration_s:=10.0
+
+Why one file of this length: it is the node, the ROS entities (parameters, publishers,
+subscriptions, services) and the state its callbacks share; what the node does with them is
+in the ``sim_*`` modules named above, and splitting the class would only spread that state.
 """
 
 from __future__ import annotations
