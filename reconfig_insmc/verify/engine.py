@@ -55,6 +55,9 @@ class Replay:
     def __init__(self, domain_id: int, logdir: Path, timeout_s: float):
         env = ros_environment(domain_id)
         env.pop("ROS_STATIC_PEERS", None)  # a replay stays on this machine
+        # The verifier's own node needs them too, and the RMW reads the discovery range, the
+        # RMW and the static peers from this process's environment at init: rclpy.init takes
+        # the domain, not those. So they are set here, as the children get them in ``env``.
         for k in (
             "ROS_DOMAIN_ID",
             "ROS_AUTOMATIC_DISCOVERY_RANGE",
