@@ -364,7 +364,7 @@ def leaderboard_markdown(summary: dict, timing_doc: dict | None = None) -> str:
 
 def leaderboard_figure(summary: dict, path: Path) -> None:
     """Per configuration: end-effector RMS (median, p5-p95, CVaR95, nominal) and failures."""
-    import matplotlib
+    import matplotlib  # here: slow to import, and only the figure needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

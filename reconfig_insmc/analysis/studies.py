@@ -42,6 +42,8 @@ import time
 from pathlib import Path
 from typing import Callable, Iterator
 
+from reconfig_insmc.core.registry import law_names
+
 STUDY_FORMAT = "reconfig_insmc.study/1"
 HEADER_PREFIX = "# " + STUDY_FORMAT + " "
 #: the columns after the key columns, the seed, the drawn parameters and the metrics
@@ -57,8 +59,6 @@ class StudyError(ValueError):
 
 def available_laws() -> tuple[str, ...]:
     """Return the names of the control laws a study can run (the one list of them)."""
-    from reconfig_insmc.core.registry import law_names
-
     return tuple(law_names())
 
 

@@ -103,6 +103,7 @@ def _read(path: str | Path) -> tuple[list[dict], list[dict]]:
 
 
 def _node_classes() -> dict:
+    # the imports of rclpy and the nodes stay in the functions: the plan loads without ROS
     from reconfig_insmc.ros.mcap_recorder import McapRecorder
     from reconfig_insmc.ros.module_controller import ModuleController
     from reconfig_insmc.ros.plant_simulator import PlantSimulator

@@ -7,12 +7,26 @@ The interface names live in :mod:`reconfig_insmc.core.interfaces` (no ROS import
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import os
 import signal
 import sys
+import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+    ParameterUninitializedException,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 # --- QoS -----------------------------------------------------------------------------------
 
@@ -45,8 +59,6 @@ def take_arrived(sub, deadline: float | None = None) -> int:
     left or ``deadline`` (``time.perf_counter``; None: no bound) has passed. Returns how many
     messages were taken.
     """
-    import time
-
     clock = time.perf_counter
     handle, msg_type, raw, callback = sub.handle, sub.msg_type, sub.raw, sub.callback
     took = 0
@@ -61,20 +73,12 @@ def take_arrived(sub, deadline: float | None = None) -> int:
 
 def events_executor(context=None):
     """
-    Return rclpy's EventsExecutor, the nodes' executor (SingleThreadedExecutor if none).
+    Return rclpy's EventsExecutor, the nodes' executor.
 
-    An older rclpy has no EventsExecutor. rclpy 7.1.6: spin it with spin_once in the main
-    thread; its spin() delivers no callbacks to a node with use_sim_time, and it cannot spin in
-    a background thread.
+    rclpy 7.1.6 (pinned): spin it with spin_once in the main thread; its spin() delivers no
+    callbacks to a node with use_sim_time, and it cannot spin in a background thread.
     """
-    try:
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor(context=context)
-    except ImportError:  # pragma: no cover - older rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
 
 
 @dataclass(frozen=True)
@@ -95,8 +99,6 @@ class Param:
 
     def descriptor(self):
         """Return the ``rcl_interfaces/ParameterDescriptor`` of this parameter."""
-        from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-
         d = ParameterDescriptor(
             description=self.description,
             read_only=self.read_only,
@@ -120,13 +122,6 @@ def declare_parameters(node, spec: dict, error=ValueError) -> dict:
     An unset typed parameter gives None. A value of the wrong type, or outside its range,
     raises ``error`` naming the parameter.
     """
-    from rclpy.exceptions import (
-        InvalidParameterTypeException,
-        InvalidParameterValueException,
-        ParameterException,
-        ParameterUninitializedException,
-    )
-
     values = {}
     for name, param in spec.items():
         try:
@@ -153,8 +148,6 @@ _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30  # linux/prctl.h
 
 def _prctl():
     """Return libc's prctl, or None where there is none (not Linux)."""
-    import ctypes
-
     if not sys.platform.startswith("linux"):
         return None
     try:
@@ -185,8 +178,6 @@ def set_timer_slack(ns: int) -> int | None:
     """
     if ns < 1:
         raise ValueError(f"timer slack must be >= 1 ns, got {ns}")
-    import ctypes
-
     prctl = _prctl()
     if prctl is None:
         return None
@@ -202,8 +193,6 @@ def timer_slack_from_env(environ=None) -> int | None:
     Unset or empty: :data:`TIMER_SLACK_NS` (1 ns); ``0``: None (keep the system's slack);
     raises ValueError for anything but a whole number >= 0.
     """
-    import os
-
     text = (os.environ if environ is None else environ).get(TIMER_SLACK_ENV, "").strip()
     if not text:
         return TIMER_SLACK_NS
@@ -226,9 +215,6 @@ def init_rclpy(node_name: str, args=None) -> bool:
     thread rclpy and the middleware start inherit it. Malformed ``--ros-args`` or a bad
     ``RECONFIG_INSMC_TIMER_SLACK_NS`` print one error line naming the node and return False.
     """
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
     try:
         slack = timer_slack_from_env()
     except ValueError as exc:
@@ -279,9 +265,6 @@ def realtime_scheduling(node, priority: int) -> bool:
     """
     if not priority:
         return False
-    import ctypes
-    import os
-
     log = node.get_logger()
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
@@ -319,9 +302,6 @@ def run_node(
     if it has one, runs before the node is destroyed and returns the final code. Malformed
     ``--ros-args`` give exit code 2.
     """
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
     if not init_rclpy(name, args):
         return EXIT_USAGE
     node = None

@@ -46,9 +46,11 @@ import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 
 from reconfig_insmc.core import interfaces
@@ -226,8 +228,6 @@ class McapRecorder(Node):
         self._next_periodic = 0.0  # record_arrived: when periodic() is due (time.monotonic)
         for topic, msg_type in self.topics.items():
             self._subscribe(topic, msg_type)
-        from diagnostic_msgs.msg import DiagnosticStatus
-
         self._matched_pub = self.create_publisher(
             DiagnosticStatus, MATCHED_TOPIC, ros_common.LATCHED_QOS
         )
@@ -286,8 +286,6 @@ class McapRecorder(Node):
 
     def update_matched(self) -> None:
         """Publish the publishers matched per subscription if that changed."""
-        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-
         matched = {sub.topic_name: sub.get_publisher_count() for sub in self._subs}
         if matched == self._matched:
             return
@@ -385,9 +383,6 @@ class McapRecorder(Node):
         return on_message
 
     def _on_module(self, data: bytes) -> None:
-        from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.serialization import deserialize_message
-
         try:
             self.add_module(deserialize_message(data, DiagnosticStatus).name)
         except Exception as exc:  # noqa: BLE001 - a broken announcement is still recorded
@@ -400,9 +395,6 @@ class McapRecorder(Node):
 
     # ------------------------------------------------------------------ end of the run
     def _on_run_status(self, data: bytes) -> None:
-        from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.serialization import deserialize_message
-
         try:
             status = deserialize_message(data, DiagnosticStatus)
         except Exception as exc:  # noqa: BLE001 - a broken status must not stop the recording

@@ -40,6 +40,7 @@ import time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -400,8 +401,6 @@ class ModuleController(LifecycleNode):
 
     def leave(self, timeout_s: float = 1.0) -> None:
         """Tell the simulator this module is being taken off the arm, and wait until it heard."""
-        from rclpy.duration import Duration
-
         self.pub_command.wait_for_all_acked(Duration(seconds=timeout_s))
         self.announce(interfaces.LEAVING)
         self.pub_announce.wait_for_all_acked(Duration(seconds=timeout_s))

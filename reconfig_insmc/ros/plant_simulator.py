@@ -30,6 +30,7 @@ import time
 from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.duration import Duration as RclDuration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -41,6 +42,7 @@ from reconfig_insmc.core import interfaces
 from reconfig_insmc.core.config import ConfigError, load_arm_config
 from reconfig_insmc.core.plant import PlantEvent
 from reconfig_insmc.core.simulation import SimulationCore
+from reconfig_insmc.core.urdf import urdf_from_config
 from reconfig_insmc.ros import cdr
 from reconfig_insmc.ros import common as rc
 from reconfig_insmc.ros.sim_assembly import (  # noqa: F401 - match_arrangement: public API
@@ -633,8 +635,6 @@ class PlantSimulator(Node):
 
     def publish_description(self) -> None:
         """Publish the URDF of the arm just assembled on the latched ``/robot_description``."""
-        from reconfig_insmc.core.urdf import urdf_from_config
-
         self.pub_description.publish(String(data=urdf_from_config(self.cfg)))
 
     def count(self, topic: str, n: int = 1) -> None:
@@ -837,8 +837,6 @@ class PlantSimulator(Node):
         module for it; its wait is left out (each lasts until the writer's next heartbeat,
         2-3 s with one process per node).
         """
-        from rclpy.duration import Duration as RclDuration
-
         for p in pubs:
             p.wait_for_all_acked(RclDuration(seconds=timeout_s))
 
@@ -848,8 +846,6 @@ class PlantSimulator(Node):
 
         So no message of the run dies with this process.
         """
-        from rclpy.duration import Duration as RclDuration
-
         end = time.monotonic() + timeout_s
         pubs = [self.pub_clock, *self.outputs.publishers().values(), self.outputs.pub_diag]
         pubs += [self.pub_status, self.pub_description]

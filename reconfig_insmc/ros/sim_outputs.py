@@ -20,6 +20,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from reconfig_insmc.core import interfaces, linalg
+from reconfig_insmc.core.arm import build_arm_model
 from reconfig_insmc.core.plant import PlantEvent
 from reconfig_insmc.ros import cdr
 from reconfig_insmc.ros import common as rc
@@ -73,8 +74,6 @@ class Outputs:
 
     def prepare(self, cfg, names: list[str]) -> None:
         """Set up the messages and the visual model of the arm ``cfg`` (modules ``names``)."""
-        from reconfig_insmc.core.arm import build_arm_model
-
         self.cfg = cfg
         self._normal = np.asarray(cfg.constraint.normal, dtype=float)
         n = len(names)

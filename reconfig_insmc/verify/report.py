@@ -67,6 +67,7 @@ def verify_recording(path, args) -> int:
     except VerifyInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    # here: the runner loads the analysis (Pinocchio, numba), and bad input is refused first
     from reconfig_insmc.runner import DomainLease, RunError
 
     total = sum(e.steps for e in rec.episodes)
