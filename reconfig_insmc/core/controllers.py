@@ -347,10 +347,10 @@ class INSMCController(_Base):
         Y = friction_regressor(dtheta, fr.f_s, fr.f_tau)
         u01 = -g.uncertainty_bound_nm * sat(s2 / g.epsilon_boundary)
         yu = 0.0
-        for y, gain, w, rho, eps in zip(Y, g.adaptation_gain, self.w, g.rho_n, g.epsilon_pn):
-            u02 = -gain * w
-            u03 = -rho * sat(y * s2 / eps)
-            yu += y * (u02 + u03)
+        for n in range(4):
+            u02 = -g.adaptation_gain[n] * self.w[n]
+            u03 = -g.rho_n[n] * sat(Y[n] * s2 / g.epsilon_pn[n])
+            yu += Y[n] * (u02 + u03)
         u0 = fhat + u01 + yu
         # u1: harmonic-drive torque and surface terms, eq. (29) corrected
         drive = (g.sigma1 - g.sigma2) * g.epsilon1 * sech2 * (g.sigma1 * th + ref.velocity)
@@ -370,13 +370,13 @@ class INSMCController(_Base):
         self.z2 += h * (
             -g.k2 * de1 + g.sigma2 * g.epsilon1 * sech2 * (g.sigma1 * th + ref.velocity)
         )
-        if self.saturated and self._conditional:  # anti-windup: conditional integration
-            if s2 * u_raw >= 0.0:  # w's increment moves u by -Gamma Y^2 s2 h: toward 0
-                self.w = [w + h * y * s2 for w, y in zip(self.w, Y)]
-            if phi2 * u_raw >= 0.0:  # v's moves u by -(1/b) kappa2 phi2 h
-                self.v += h * self.kappa2 * phi2
-        else:
-            self.w = [w + h * y * s2 for w, y in zip(self.w, Y)]
+        # anti-windup, conditional integration: while clipped, an increment is held if it would
+        # drive the command further into the limit
+        free = not (self.saturated and self._conditional)
+        if free or s2 * u_raw >= 0.0:  # w's increment moves u by -Gamma Y^2 s2 h: toward 0
+            for n in range(4):
+                self.w[n] += h * Y[n] * s2
+        if free or phi2 * u_raw >= 0.0:  # v's moves u by -(1/b) kappa2 phi2 h
             self.v += h * self.kappa2 * phi2
         self.last_u = u
         return u

@@ -370,13 +370,10 @@ class DecentralizedLaw:
                 )
             )
         self._sat_on = self.saturated
-        u = u if u < lim else lim  # min(lim, u), then max(-lim, u): the builtins cost more here
-        u = u if u > -lim else -lim
+        u = clip(u, lim)
         if self._transfer is None:
             return u
-        u = self._bumpless_offset(u, t)  # from the held torque to the law's clipped command
-        u = u if u < lim else lim
-        return u if u > -lim else -lim
+        return clip(self._bumpless_offset(u, t), lim)  # the held torque, then the law
 
     def _bumpless_offset(self, u: float, t: float) -> float:
         """
@@ -394,6 +391,12 @@ class DecentralizedLaw:
         if abs(d) < 1e-12:
             self._transfer = None
         return u + d
+
+
+def clip(u: float, lim: float) -> float:
+    """Return u (N m) clipped to [-lim, lim]: min(lim, u), then max(-lim, u), as comparisons."""
+    u = u if u < lim else lim  # the builtins min and max cost more here
+    return u if u > -lim else -lim
 
 
 def check_finite(meas: ModuleMeasurement, ref: JointReference, t: float) -> None:
