@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from reconfig_insmc.analysis import montecarlo as mc
+from reconfig_insmc.analysis import studies
 from reconfig_insmc.analysis.experiments import metrics_for
 from reconfig_insmc.cli import main
 from reconfig_insmc.core.config import config_dir
@@ -145,7 +146,7 @@ def test_paired_fraction_counts_an_aborted_run_as_worse(cfg_a):
     assert smc["metrics"]["a"]["median"] == 5.5
     assert smc["metrics"]["a"]["p5"] == pytest.approx(2.35)
     assert s["controllers"]["insmc"]["metrics"]["a"]["p95"] == pytest.approx(4.8)
-    json.loads(mc.summary_json(s))  # valid JSON (no NaN)
+    json.loads(studies.summary_json(s))  # valid JSON (no NaN)
 
 
 def test_summary_is_the_same_bytes_with_one_or_two_jobs(tmp_path):

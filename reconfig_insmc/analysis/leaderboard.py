@@ -425,15 +425,14 @@ def leaderboard_figure(summary: dict, path: Path) -> None:
 
 def write_outputs(out: Path, result: dict) -> list[Path]:
     """Write runs.csv, summary.json, leaderboard.md, timing.json, fig_leaderboard.png."""
-    out.mkdir(parents=True, exist_ok=True)
-    names = ("runs.csv", "summary.json", "leaderboard.md", "timing.json", "fig_leaderboard.png")
-    paths = [out / n for n in names]
-    studies.write_runs_csv(paths[0], result["spec"], result["result"].records)
-    mc._write_text(paths[1], mc.summary_json(result["summary"]))
-    mc._write_text(paths[2], leaderboard_markdown(result["summary"], result["timing"]))
-    mc._write_text(paths[3], json.dumps(result["timing"], indent=2) + "\n")
-    leaderboard_figure(result["summary"], paths[4])
-    return paths
+    return studies.write_outputs(
+        out, result["spec"], result["result"].records, result["summary"],
+        ("fig_leaderboard.png", lambda p: leaderboard_figure(result["summary"], p)),
+        texts={
+            "leaderboard.md": leaderboard_markdown(result["summary"], result["timing"]),
+            "timing.json": json.dumps(result["timing"], indent=2) + "\n",
+        },
+    )
 
 
 def format_summary(result: dict) -> str:

@@ -22,7 +22,6 @@ and ``sweep`` and ``compare`` reuse the first two as they are.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import warnings
 from pathlib import Path
@@ -427,25 +426,12 @@ def summarize(
     }
 
 
-def summary_json(summary: dict) -> str:
-    """Return summary.json's text: the same bytes for the same summary."""
-    return json.dumps(summary, indent=2, allow_nan=False) + "\n"
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def write_outputs(out: Path, result: dict) -> list[Path]:
     """Write runs.csv, summary.json and fig5_montecarlo.png in ``out``; return their paths."""
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "runs.csv", out / "summary.json", out / "fig5_montecarlo.png"]
-    studies.write_runs_csv(paths[0], result["spec"], result["records"])
-    _write_text(paths[1], summary_json(result["summary"]))
-    montecarlo_figure(result["rows"], result["summary"], paths[2])
-    return paths
+    return studies.write_outputs(
+        out, result["spec"], result["records"], result["summary"],
+        ("fig5_montecarlo.png", lambda p: montecarlo_figure(result["rows"], result["summary"], p)),
+    )
 
 
 def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:

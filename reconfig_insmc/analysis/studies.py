@@ -188,11 +188,48 @@ def runs_csv_text(spec: StudySpec, records: list[list[str]]) -> str:
     return spec.header_line() + "\n" + "".join(map(_csv_line, [spec.columns, *records]))
 
 
-def write_runs_csv(path: Path, spec: StudySpec, records: list[list[str]]) -> None:
-    """Write the finished runs.csv (in task order) in one go: a temporary file, then renamed."""
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` in one go: a temporary file, then renamed."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(runs_csv_text(spec, records))
+    tmp.write_text(text)
     tmp.replace(path)
+
+
+def write_runs_csv(path: Path, spec: StudySpec, records: list[list[str]]) -> None:
+    """Write the finished runs.csv (in task order) in one go (:func:`write_text`)."""
+    write_text(path, runs_csv_text(spec, records))
+
+
+def summary_json(summary: dict) -> str:
+    """Return summary.json's text: the same bytes for the same summary."""
+    return json.dumps(summary, indent=2, allow_nan=False) + "\n"
+
+
+def write_outputs(
+    out: Path,
+    spec: StudySpec,
+    records: list[list[str]],
+    summary: dict,
+    figure: tuple[str, Callable[[Path], None]],
+    texts: dict[str, str] | None = None,
+) -> list[Path]:
+    """
+    Write a study's outputs in ``out`` and return their paths, in this order.
+
+    ``runs.csv`` (``records``), ``summary.json`` (``summary``), then each of ``texts``
+    ({file name: text}), then the figure: ``figure`` is (its file name, a function that draws
+    it to a path).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "runs.csv", out / "summary.json"]
+    write_runs_csv(paths[0], spec, records)
+    write_text(paths[1], summary_json(summary))
+    for name, text in (texts or {}).items():
+        paths.append(out / name)
+        write_text(paths[-1], text)
+    paths.append(out / figure[0])
+    figure[1](paths[-1])
+    return paths
 
 
 def read_journal(path: Path, spec: StudySpec) -> list[list[str]]:

@@ -337,6 +337,14 @@ def smc_threshold_sweep(cfgs, gains, duration=10.0, *, jobs=None, scheduler=None
 
 
 # --------------------------------------------------------------------------- outputs
+def write_outputs(out: Path, result: dict) -> list[Path]:
+    """Write runs.csv, summary.json and fig_tradeoff.png in ``out``; return their paths."""
+    return studies.write_outputs(
+        out, result["spec"], result["result"].records, result["summary"],
+        ("fig_tradeoff.png", lambda p: tradeoff_figure(result["summary"], p)),
+    )
+
+
 def tradeoff_figure(summary: dict, path: Path) -> None:
     """
     Draw the trade-off: tracking against chattering and against wall force, per arm.
@@ -402,16 +410,6 @@ def tradeoff_figure(summary: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def write_outputs(out: Path, result: dict) -> list[Path]:
-    """Write runs.csv, summary.json and fig_tradeoff.png in ``out``; return their paths."""
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "runs.csv", out / "summary.json", out / "fig_tradeoff.png"]
-    studies.write_runs_csv(paths[0], result["spec"], result["result"].records)
-    mc._write_text(paths[1], mc.summary_json(result["summary"]))
-    tradeoff_figure(result["summary"], paths[2])
-    return paths
 
 
 def format_summary(result: dict) -> str:
