@@ -3,8 +3,8 @@ The package's layers: the core imports no ROS, and imports go one way.
 
 Layers, bottom to top: ``core`` (model, control, simulation, metrics, interface names), then
 ``bag`` (MCAP files), then ``ros`` (the nodes) and ``analysis`` (metrics from recordings,
-figures, experiments), then the top level: its modules (``cli``, ``runner``, ``launch_plan``,
-...) and packages (``verify``). Nothing below the top level imports it; and no module imports
+figures, experiments), then the top level: its modules (``runner``, ``launch_plan``, ...) and
+packages (``verify``, ``cli``). Nothing below the top level imports it; and no module imports
 itself through others: the graph of every import between the package's modules (module level
 and inside functions) has no circle.
 """

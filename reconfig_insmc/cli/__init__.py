@@ -10,7 +10,8 @@ the arguments of its verb ``v`` in ``add_v(parser)`` and sets the command to run
 holds what the verbs share.
 
 User errors print one line ``error: ...`` on stderr, without a traceback, and exit 2; Ctrl-C
-exits 130, what was recorded kept. Each verb's other exit codes are in its command's docstring.
+exits 130, what was recorded kept. Each verb's other exit codes are in its command's docstring
+and in docs/outputs.md ("Exit codes and faults").
 """
 
 from __future__ import annotations
