@@ -104,6 +104,8 @@ def _m(name, path, group, snippet, replacement, count=1, index=0, equivalent="")
 C, S, B = "controller", "shared", "baselines"
 SIGMOID = "sech2 * (g.sigma1 * th + ref.velocity)"  # in u1 (first) and in z2' (second)
 SIM = "reconfig_insmc/core/simulation.py"
+#: (P1)'s error terms: the bumpless seed of z has the same terms in another order
+PID_TAIL = "- self.kd * de - self.kp * e - self.ki"
 SMC_U = "fhat + tau_hat / gamma + binv * (ref.acceleration"
 SMC_EQ = "binv * (ref.acceleration - g.lam * de)"
 Y_RET = "return (dtheta, s, e * s, -f_s * dtheta * dtheta * e * s)"
@@ -524,12 +526,13 @@ MUTANTS = [
     # PID (core/baselines.py, eq. P1)
     _m("pid: flip -kp e", BASE, B, "- self.kp * e - self.ki", "+ self.kp * e - self.ki"),
     _m("pid: drop -kp e", BASE, B, "- self.kp * e - self.ki", "- self.ki"),
-    _m("pid: flip -kd de", BASE, B, "- self.kd * de - self.kp", "+ self.kd * de - self.kp"),
-    _m("pid: drop -kd de", BASE, B, "- self.kd * de - self.kp", "- self.kp"),
+    _m("pid: flip -kd de", BASE, B, PID_TAIL, "+" + PID_TAIL[1:]),
+    _m("pid: drop -kd de", BASE, B, PID_TAIL, PID_TAIL.replace("- self.kd * de ", "")),
     _m("pid: flip -ki z", BASE, B, "- self.ki * self.z", "+ self.ki * self.z"),
     _m("pid: drop -ki z", BASE, B, "- self.ki * self.z", ""),
-    _m("pid: flip d2y_r", BASE, B, "ref.acceleration - self.kd", "-ref.acceleration - self.kd"),
-    _m("pid: drop d2y_r", BASE, B, "ref.acceleration - self.kd", "-self.kd"),
+    _m("pid: flip d2y_r", BASE, B, "ref.acceleration " + PID_TAIL,
+       "-ref.acceleration " + PID_TAIL),
+    _m("pid: drop d2y_r", BASE, B, "ref.acceleration " + PID_TAIL, PID_TAIL),
     _m("pid: drop f_hat", BASE, B, "u_raw = fhat + tau_hat", "u_raw = tau_hat"),
     _m("pid: flip f_hat", BASE, B, "u_raw = fhat + tau_hat", "u_raw = -fhat + tau_hat"),
     _m("pid: drop tau_fc_hat/gamma", BASE, B, "fhat + tau_hat / gamma + binv", "fhat + binv"),
@@ -590,7 +593,7 @@ MUTANTS = [
         "simulate: a law's exception escapes",
         SIM,
         "law",
-        'self._failed(i, t, f"step raised {type(exc).__name__}: {exc}")',
+        'self._failed(len(out), t, f"step raised {type(exc).__name__}: {exc}")',
         "raise",
     ),
 ]
