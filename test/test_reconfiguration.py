@@ -547,8 +547,16 @@ def test_a_killed_module_of_a_realtime_run_is_lost_then_rejoins_with_recent_comm
         code, err, killed, out, logs, may_abort=True
     )
     assert ("lockstep_timeout", "joint2") not in [(e["kind"], e["module"]) for e in events]
-    # from the rejoin on, each step applies a command the new node sent by then, for a step
-    # at most 10 before the rejoin or later: none computed for the states it worked through
+    _assert_applied_commands_are_the_new_nodes(bag, k_back, js)
+
+
+def _assert_applied_commands_are_the_new_nodes(bag, k_back: int, js) -> None:
+    """
+    From the rejoin on, each step applies a command the new node sent by then.
+
+    For a step at most 10 before the rejoin, or later: none computed for the states it worked
+    through.
+    """
     stamps_of: dict = {}
     for _, _, _, m in read_messages(bag, topics=["/joint2/command"]):
         k = interfaces.stamp_to_ns(m.header.stamp) // 1_000_000
@@ -586,13 +594,7 @@ def test_a_realtime_node_respawned_before_the_old_one_is_found_lost_rejoins_thro
     assert len(lost) == 1 and "replaced by a restarted one" in lost[0]["detail"], lost
     # found lost by the announcement, well before 8 s of silence (the kill was at about 1 s)
     assert lost[0]["t"] < 7.0, lost
-    stamps_of: dict = {}
-    for _, _, _, m in read_messages(bag, topics=["/joint2/command"]):
-        k = interfaces.stamp_to_ns(m.header.stamp) // 1_000_000
-        if k >= k_back - 10:
-            stamps_of.setdefault(m.effort[0], []).append(k)
-    after = [(k, u) for k, u in js if k >= k_back]
-    assert after and all(any(c <= k for c in stamps_of.get(u, ())) for k, u in after)
+    _assert_applied_commands_are_the_new_nodes(bag, k_back, js)
 
 
 def _fresh_controller_commands(bag, module: str, killed_pid: int, k0: int, steps: int):
