@@ -42,13 +42,7 @@ def _imports(path: Path):
             for alias in node.names:
                 yield node.lineno, alias.name
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = '.'.join(('reconfig_insmc',) + path.relative_to(PKG).parts[:-1])
-                parts = base.split('.')
-                base = '.'.join(parts[:len(parts) - node.level + 1])
-                mod = f'{base}.{node.module}' if node.module else base
-            else:
-                mod = node.module
+            mod = _from_module(node, path)
             yield node.lineno, mod
             if mod == 'reconfig_insmc':
                 for alias in node.names:
