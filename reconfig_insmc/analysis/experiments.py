@@ -4,7 +4,8 @@ The paper's experiments: configurations A and B, SMC against INSMC, figures and 
 Besides the four runs (through ROS 2 or in-process, bit for bit the same), the report runs
 INSMC with the paper's literal initialization z(0) = -e(0) in-process (``insmc_paper``, the
 variant that holds its initial error, docs/model.md D13), and replays the INSMC controllers on
-their recorded inputs to show the friction-parameter estimates of eq. (28).
+their recorded inputs to show the friction-parameter estimates of eq. (28). The tables of
+metrics.md are in :mod:`reconfig_insmc.analysis.report_tables`.
 """
 
 from __future__ import annotations

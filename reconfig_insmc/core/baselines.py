@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from reconfig_insmc.core.controllers import _Base
+from reconfig_insmc.core.controllers import ModelBasedLaw
 from reconfig_insmc.core.law import (
     JointReference,
     ModuleMeasurement,
@@ -25,7 +25,7 @@ from reconfig_insmc.core.law import (
 )
 
 
-class PIDController(_Base):
+class PIDController(ModelBasedLaw):
     """
     Motor-side PID with nominal feed-forward and conditional integration.
 
@@ -83,7 +83,7 @@ class PIDController(_Base):
         return u
 
 
-class ADRCController(_Base):
+class ADRCController(ModelBasedLaw):
     """
     Linear active disturbance rejection control (Gao 2003) of one module.
 

@@ -154,8 +154,12 @@ def vgsta_phi(s: float, kappa3: float) -> tuple[float, float]:
     return phi1, phi2
 
 
-class _Base(DecentralizedLaw):
-    """The model-based laws' common part: eq. (2)'s torque estimate, the torque limit."""
+class ModelBasedLaw(DecentralizedLaw):
+    """
+    The model-based laws' common part: the nominal terms (eq. 24's friction, eq. 2's torque).
+
+    SMC and INSMC here, PID and ADRC in :mod:`reconfig_insmc.core.baselines`, build on it.
+    """
 
     def __init__(self, nominal: NominalModel, gains: Mapping[str, Any], period: float):
         super().__init__(nominal, gains, period)
@@ -226,7 +230,7 @@ def initial_integral_states(
     return z1, -g.k2 * e1  # sigma2 tanh(eps1 s1(0)) = 0 since s1(0) = 0
 
 
-class INSMCController(_Base):
+class INSMCController(ModelBasedLaw):
     """
     Decentralized integral nested sliding-mode controller for one module (eq. 7-37).
 
@@ -382,7 +386,7 @@ class INSMCController(_Base):
         return u
 
 
-class SMCController(_Base):
+class SMCController(ModelBasedLaw):
     """
     Conventional first-order sliding-mode controller with a true sign (derivation note).
 
