@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import resource
 import warnings
 from pathlib import Path
 from typing import Callable
@@ -197,8 +198,6 @@ def run_sample(task: tuple, diagnostics: Callable | None = None) -> dict:
 # --------------------------------------------------------------------------- the whole run
 def _cpu_time() -> float:
     """Return the CPU time (s) of this process and of its children that have ended."""
-    import resource
-
     t = 0.0
     for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
         r = resource.getrusage(who)
@@ -441,7 +440,7 @@ def montecarlo_figure(rows: list[dict], summary: dict, path: Path) -> None:
     End-effector RMS error, torque total variation per joint, constraint force RMS; each panel
     gives the paired fraction of samples where INSMC is lower.
     """
-    import matplotlib
+    import matplotlib  # slow to import, and only the figure needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

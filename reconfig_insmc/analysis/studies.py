@@ -29,9 +29,11 @@ import concurrent.futures as cf
 import contextlib
 import csv
 import dataclasses
+import fcntl
 import hashlib
 import io
 import json
+import logging
 import multiprocessing
 import os
 import re
@@ -308,7 +310,7 @@ def default_jobs() -> int:
 
 def _dask():
     try:
-        import distributed
+        import distributed  # the optional [distributed] extra
     except ImportError:
         raise StudyError(f"--scheduler needs dask.distributed: {DISTRIBUTED_HINT}") from None
     return distributed
@@ -340,8 +342,6 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[tuple[cf.E
         distributed = _dask()
         with contextlib.ExitStack() as stack:
             if kind == "local":
-                import logging
-
                 cluster = stack.enter_context(distributed.LocalCluster(
                     n_workers=where, threads_per_worker=1, processes=True,
                     host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
@@ -473,8 +473,6 @@ def run_study(
 @contextlib.contextmanager
 def _only_study_in(journal: Path):
     """Hold a lock on the journal's directory: one study at a time writes there."""
-    import fcntl
-
     fd = os.open(journal.parent, os.O_RDONLY)
     try:
         try:

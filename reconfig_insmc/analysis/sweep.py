@@ -25,6 +25,8 @@ from pathlib import Path
 
 from reconfig_insmc.analysis import montecarlo as mc
 from reconfig_insmc.analysis import studies
+from reconfig_insmc.analysis.experiments import sliding_ratio, smc_sweep_report
+from reconfig_insmc.core.registry import check_law_gains, GainError
 
 SUMMARY_FORMAT = "reconfig_insmc.sweep/1"
 CATALOGUE = "catalogue"
@@ -62,8 +64,6 @@ def with_gains(cfg, law: str, names, value: float, scale: bool):
     With ``scale``, each is multiplied by ``value`` instead (a sequence element by element).
     The gains are validated by the law (``registry.check_law_gains``).
     """
-    from reconfig_insmc.core.registry import GainError, check_law_gains
-
     mods = []
     for m in cfg.modules:
         g = dict(law_gains(m, law))
@@ -89,8 +89,6 @@ def sliding_ratios(cfg, law: str, arrays: dict) -> dict:
 
     :func:`reconfig_insmc.analysis.experiments.sliding_ratio`: below 1 the joint slides.
     """
-    from reconfig_insmc.analysis.experiments import sliding_ratio
-
     return {f"joints.{m.name}.sliding_ratio": r
             for m, r in zip(cfg.modules, sliding_ratio(cfg, arrays))}
 
@@ -308,8 +306,6 @@ def smc_threshold_sweep(cfgs, gains, duration=10.0, *, jobs=None, scheduler=None
     A case of :class:`SweepSpec` (``nominal``, ``sliding_ratio``), on the study engine; returns
     :func:`reconfig_insmc.analysis.experiments.smc_sweep_report` of its runs.
     """
-    from reconfig_insmc.analysis.experiments import smc_sweep_report
-
     study = SweepSpec.from_arguments(cfgs, "smc", gain="gain_nm", grid=gains, duration=duration,
                                      nominal=True, sliding_ratio=True)
     res = run_sweep(study, jobs=jobs, scheduler=scheduler, progress=progress)
@@ -353,7 +349,7 @@ def tradeoff_figure(summary: dict, path: Path) -> None:
     line, labelled with its grid value; the non-dominated fronts of the medians (solid) and of
     the p95s (dashed) drawn through their points.
     """
-    import matplotlib
+    import matplotlib  # slow to import, and only the figure needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

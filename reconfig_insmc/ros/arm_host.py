@@ -30,6 +30,10 @@ them. Exit code: the simulator's; else the recorder's if it could not complete t
 Re-assembly while running: the plan's ``schedule`` (``run --schedule``) lists, per planned
 pause, the module nodes that shut down and those, planned unconfigured (``autostart: false``),
 that are configured and activated then (:class:`HostSchedule`).
+
+Its imports of rclpy and of the nodes are inside its functions: the plan's reader
+(:class:`PlanError`, :func:`_read`) loads without ROS, for the launch plan and the runner
+(``test_layers.py``).
 """
 
 from __future__ import annotations
@@ -103,7 +107,6 @@ def _read(path: str | Path) -> tuple[list[dict], list[dict]]:
 
 
 def _node_classes() -> dict:
-    # the imports of rclpy and the nodes stay in the functions: the plan loads without ROS
     from reconfig_insmc.ros.mcap_recorder import McapRecorder
     from reconfig_insmc.ros.module_controller import ModuleController
     from reconfig_insmc.ros.plant_simulator import PlantSimulator
