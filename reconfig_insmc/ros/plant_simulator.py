@@ -157,6 +157,7 @@ class PlantSimulator(Node):
                 self.catalogue.append(cfg)
         self.names = [m.name for m in self.layout.modules]
         self.ex = None
+        self._held_events: list[PlantEvent] = []  # events before a /diagnostics reader matched
         self.shares_executor = False  # True: arm_host's executor, with the process's other nodes
         #: the callbacks of the process's nodes that wait for the step loop's spare time (on
         #: an executor of their own): ``idle(deadline)`` (perf_counter; None: until none is
@@ -741,12 +742,32 @@ class PlantSimulator(Node):
         return DiagnosticStatus.OK, "running", values
 
     def publish_event(self, ev: PlantEvent) -> None:
-        """Publish one event of the run on ``/diagnostics`` (before the first plant: too)."""
+        """
+        Publish one event of the run on ``/diagnostics`` (before the first plant: too).
+
+        Before the first plant (a module refused at start-up) the topic may have no reader yet:
+        ``/diagnostics`` is volatile, so the event would reach no recorder. It is then held
+        until :meth:`send_held_events`, which the start of the run and a failed start call.
+        """
         core = getattr(self, "core", None)
         if core is not None:
             self.outputs.publish_event(ev, core.period_ns, core.h)
+        elif self.outputs.pub_diag.get_subscription_count() == 0:
+            self._held_events.append(ev)
         else:
             h = self.layout.simulation.control_period
+            self.outputs.publish_event(ev, int(round(h * 1e9)), h)
+
+    def send_held_events(self, wait_s: float) -> None:
+        """Publish the events held before a reader of ``/diagnostics`` matched (wait wait_s)."""
+        if not self._held_events:
+            return
+        if wait_s > 0 and self.ex is not None and not self.stop:
+            pub = self.outputs.pub_diag
+            self.spin_until(lambda: pub.get_subscription_count() > 0, time.monotonic() + wait_s)
+        h = self.layout.simulation.control_period
+        held, self._held_events = self._held_events, []
+        for ev in held:
             self.outputs.publish_event(ev, int(round(h * 1e9)), h)
 
     # ------------------------------------------------------------------ the run
@@ -896,6 +917,7 @@ class PlantSimulator(Node):
         self.wait_for_modules(deadline)
         self.prepare()
         self.wait_for_matching(deadline)
+        self.send_held_events(0.0)  # the recorder has matched by now, if there is one
         duration = float(self.p["duration_s"]) or self.cfg.simulation.duration
         self.total_steps = int(round(duration / self.core.h))
         self.get_logger().info(f"mode {self.p['mode']}, {duration:g} s")
@@ -939,6 +961,7 @@ class PlantSimulator(Node):
 
     def on_usage_error(self, exc: Exception) -> None:
         """Tell ``/run_status`` that the run cannot start, and let the message go out."""
+        self.send_held_events(2.0)  # a refusal at start-up: into the recording too
         self.status("failed", {"error": str(exc)})
         if self.ex is not None and not self.stop:
             self.spin_until(lambda: False, time.monotonic() + 0.2)
