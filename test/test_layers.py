@@ -189,7 +189,8 @@ def test_the_layer_check_sees_a_wrong_way_import(tmp_path, monkeypatch):
     assert len(found) == 2 and 'rclpy' in found[0] and 'ros/' not in found[0], found
 
 
-BLOCKER = '''
+#: the start of a child's code: a finder that makes every ROS module unimportable
+ROS_BLOCKED = '''
 import importlib.abc, sys
 PREFIXES = {prefixes!r}
 class Block(importlib.abc.MetaPathFinder):
@@ -198,6 +199,9 @@ class Block(importlib.abc.MetaPathFinder):
             raise ImportError('blocked ROS module: ' + name)
         return None
 sys.meta_path.insert(0, Block())
+'''
+
+BLOCKER = ROS_BLOCKED + '''
 import pkgutil, importlib
 import reconfig_insmc.core as core
 for m in pkgutil.iter_modules(core.__path__):
@@ -224,15 +228,7 @@ def test_the_core_runs_with_ros_unimportable(blocked):
         assert proc.returncode != 0 and 'blocked ROS module: rclpy' in proc.stderr
 
 
-PLAN_WITHOUT_ROS = '''
-import importlib.abc, sys
-PREFIXES = {prefixes!r}
-class Block(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path=None, target=None):
-        if name.startswith(PREFIXES) or name.split('.')[0].endswith('_msgs'):
-            raise ImportError('blocked ROS module: ' + name)
-        return None
-sys.meta_path.insert(0, Block())
+PLAN_WITHOUT_ROS = ROS_BLOCKED + '''
 from reconfig_insmc import launch_plan, run_description, schedule
 from reconfig_insmc.ros import arm_host
 assert launch_plan.PlanError is run_description.PlanError is arm_host.PlanError
