@@ -359,12 +359,23 @@ def _kill_and_restart_joint2(
     """
     Run A in ``mode``, SIGKILL joint2's node 1 s into the run, start a new node for it.
 
-    The new node's process has its imports done before the old one is killed, so that the
-    restart costs the node's start-up and discovery alone. Its node starts at once, or
-    (``after_loss``) once the simulator has found the old one lost. Returns (exit code,
-    stderr, the killed pid, the run's folder, the logs).
+    The new node's process has its imports done before the run starts, so that the restart
+    costs the node's start-up and discovery alone (on a loaded machine the imports took longer
+    than the whole run, and the kill came after its end). It is given the parameter file the
+    runner writes for joint2. Its node starts at once, or (``after_loss``) once the simulator
+    has found the old one lost. Returns (exit code, stderr, the killed pid, the run's folder,
+    the logs).
     """
     did = free_domain()
+    params2 = tmp_path / "joint2.yaml"
+    write_module_params(load_arm_config("a").with_duration(10.0), "insmc", params2, only="joint2")
+    log2 = tmp_path / "joint2.log"
+    restarted = _start_module(params2, "joint2", did, log2, True)
+    try:
+        wait_until(lambda: "primed" in read(log2), 120, "the new node's imports", restarted)
+    except BaseException:
+        _stop(restarted)
+        raise
     cli = _Cli(
         tmp_path,
         [
@@ -384,17 +395,15 @@ def _kill_and_restart_joint2(
             str(did),
         ],
     )
-    restarted = None
     killed = None
     try:
         wait_until(
             lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs
         )
-        first = time.monotonic()
-        log2 = tmp_path / "joint2.log"
-        restarted = _start_module(cli.out / "params" / "joint2.yaml", "joint2", did, log2, True)
-        wait_until(lambda: "primed" in read(log2), 120, "the new node's imports", cli.p, cli.logs)
-        time.sleep(max(0.0, first + 1.0 - time.monotonic()))
+        time.sleep(1.0)
+        assert (params2.read_text() == (cli.out / "params" / "joint2.yaml").read_text()), (
+            "the restarted node has the runner's parameters"
+        )
         target = [
             pid
             for pid, c in node_processes(did)
@@ -403,6 +412,7 @@ def _kill_and_restart_joint2(
         assert len(target) == 1, node_processes(did)
         killed = target[0]
         os.kill(killed, signal.SIGKILL)
+        assert "finished" not in cli.sim_log(), ("joint2 was killed during the run", cli.logs())
         # until the simulator hears the new node, it runs on with joint2's torque held; a node
         # started at once may announce itself before or after the simulator has noticed the
         # loss (0.5 s): either way it is a restart
@@ -419,8 +429,7 @@ def _kill_and_restart_joint2(
             _go(restarted)
         code = cli.p.wait(timeout=300)
     finally:
-        if restarted is not None:
-            _stop(restarted)
+        _stop(restarted)
         cli.stop()
         left = leftovers_killed(did)
     assert left == []

@@ -174,12 +174,18 @@ class PlantSimulator(Node):
         self.pauses_done: list[dict] = []  # per re-assembly: its wall time, and in parts
         self.k_now = 0  # the step the run is at (for the time of events between steps)
         self.modules = ModuleSet(self.get_logger(), self.refuse_module)
-        self.create_subscription(
-            DiagnosticStatus, interfaces.MODULES, self.modules.on_announce, rc.RECORDER_LATCHED_QOS
-        )
         self.recorder_matching = RecorderMatching()
-        self.create_subscription(
-            DiagnosticStatus, interfaces.RECORDER_MATCHED, self.on_recorder_matched, rc.LATCHED_QOS
+        #: the arm's own news: the modules' announcements and the recorder's matches. A
+        #: realtime step takes them directly in its spare time (:meth:`take_arm_news`)
+        self.news_subs = (
+            self.create_subscription(
+                DiagnosticStatus, interfaces.MODULES, self.modules.on_announce,
+                rc.RECORDER_LATCHED_QOS,
+            ),
+            self.create_subscription(
+                DiagnosticStatus, interfaces.RECORDER_MATCHED, self.on_recorder_matched,
+                rc.LATCHED_QOS,
+            ),
         )
         self.pub_status = self.create_publisher(
             DiagnosticStatus, interfaces.RUN_STATUS, rc.LATCHED_QOS
@@ -367,6 +373,18 @@ class PlantSimulator(Node):
         """
         took = sum(rc.take_arrived(sub) for sub in self.local_state_subs)
         return took + self.take_arrived_commands()
+
+    def take_arm_news(self) -> int:
+        """
+        Take the announcements and the recorder's reports that have arrived, at once.
+
+        With rcl's take, as :meth:`take_arrived_commands`. A realtime step per node turns the
+        executor only while it waits for its commands, and past the deadline it takes them
+        directly (finding 12): the events of those commands stay queued before any other, and
+        on a loaded machine an announcement then waited for the executor until the run's end
+        (a restarted node, 13 s). Return how many messages were taken.
+        """
+        return sum(rc.take_arrived(sub) for sub in self.news_subs)
 
     def take_arrived_commands(self) -> int:
         """

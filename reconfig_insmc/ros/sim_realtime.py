@@ -169,7 +169,8 @@ class Realtime(Stepper):
                                     owed -= 1
                         now = time.perf_counter()
                 else:
-                    time.sleep(max(0.0, tick - now - 2e-4))
+                    sim.take_arm_news()
+                    time.sleep(max(0.0, tick - time.perf_counter() - 2e-4))
                 while time.perf_counter() < tick:
                     pass
             if now <= tick + h:
