@@ -13,9 +13,8 @@
 
   <!-- ROS packages imported by the nodes, the recorder and the tools -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>launch</exec_depend>
-  <exec_depend>launch_ros</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
@@ -25,7 +24,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
-  <!-- launch files (a full ROS 2 install; launch_ros is not on PyPI) -->
+  <!-- launch files and their actions (a full ROS 2 install; launch_ros is not on PyPI) -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <!-- Python libraries with rosdep keys -->

@@ -29,7 +29,8 @@ from reconfig_insmc.ros.arm_host import PlanError
 from reconfig_insmc.schedule import module_changes
 
 __all__ = [
-    "MODES", "MODULE", "MODULE_NODE_NAME", "NodeSpec", "PACKAGE", "PlanError", "RECORDER",
+    "AUTOSTART", "MODES", "MODULE", "MODULE_NODE_NAME", "NodeSpec", "PACKAGE", "PlanError",
+    "RECORDER",
     "SIMULATOR", "arm_config", "arm_plan", "host_plan", "host_schedule", "module_node",
     "module_params_doc",
     "params_file", "run_meta_for", "write_module_params", "write_params_file",
@@ -38,6 +39,9 @@ __all__ = [
 PACKAGE = "reconfig_insmc"
 SIMULATOR, MODULE, RECORDER = "plant_simulator", "module_controller", "mcap_recorder"
 MODULE_NODE_NAME = "controller"  #: a module node is /<module>/controller
+#: a module node's parameter: configure and activate itself at start (true, the runner's own
+#: processes) or wait for ``~/change_state`` (false: arm_host or launch drives its transitions)
+AUTOSTART = "autostart"
 
 
 def _check_law(controller: str) -> None:
@@ -187,7 +191,7 @@ def host_schedule(
                 j += 1
                 tag = f"@{cfg.name}.{j}"
             spec = module_node(cfg, name, controller, params_file(name, cfg), tag)
-            spec.parameters["autostart"] = False
+            spec.parameters[AUTOSTART] = False
             used.add(spec.label)
             running[name] = spec.label
             entry["start"].append(spec.label)

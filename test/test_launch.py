@@ -244,20 +244,66 @@ def _stub_launch(monkeypatch) -> None:
         def __init__(self, **kwargs):
             self.kwargs = kwargs
 
+    class LifecycleNode(Node):
+        def __init__(self, *, name, namespace, **kwargs):  # launch_ros: namespace required
+            super().__init__(name=name, namespace=namespace, **kwargs)
+
+    class EmitEvent:
+        def __init__(self, *, event):
+            self.event = event
+
+    class RegisterEventHandler:
+        def __init__(self, event_handler):
+            self.event_handler = event_handler
+
+    class OnStateTransition:
+        def __init__(self, *, target_lifecycle_node, start_state=None, goal_state=None,
+                     entities=()):
+            self.target, self.start_state, self.goal_state = (
+                target_lifecycle_node, start_state, goal_state)
+            self.entities = list(entities)
+
+    class ChangeState:
+        def __init__(self, *, lifecycle_node_matcher, transition_id):
+            self.matcher, self.transition_id = lifecycle_node_matcher, transition_id
+
     mods = {
         "launch": types.ModuleType("launch"),
         "launch.actions": types.ModuleType("launch.actions"),
+        "launch.events": types.ModuleType("launch.events"),
         "launch.substitutions": types.ModuleType("launch.substitutions"),
         "launch_ros": types.ModuleType("launch_ros"),
         "launch_ros.actions": types.ModuleType("launch_ros.actions"),
+        "launch_ros.event_handlers": types.ModuleType("launch_ros.event_handlers"),
+        "launch_ros.events": types.ModuleType("launch_ros.events"),
+        "launch_ros.events.lifecycle": types.ModuleType("launch_ros.events.lifecycle"),
     }
     mods["launch"].LaunchDescription = LaunchDescription
     mods["launch.actions"].DeclareLaunchArgument = DeclareLaunchArgument
     mods["launch.actions"].OpaqueFunction = OpaqueFunction
+    mods["launch.actions"].EmitEvent = EmitEvent
+    mods["launch.actions"].RegisterEventHandler = RegisterEventHandler
+    mods["launch.events"].matches_action = lambda action: (lambda a: a is action)
     mods["launch.substitutions"].LaunchConfiguration = LaunchConfiguration
     mods["launch_ros.actions"].Node = Node
+    mods["launch_ros.actions"].LifecycleNode = LifecycleNode
+    mods["launch_ros.event_handlers"].OnStateTransition = OnStateTransition
+    mods["launch_ros.events.lifecycle"].ChangeState = ChangeState
+    try:
+        import lifecycle_msgs.msg  # noqa: F401 (with the pinned ROS wheels: the real ids)
+    except ImportError:
+        mods["lifecycle_msgs"] = types.ModuleType("lifecycle_msgs")
+        mods["lifecycle_msgs.msg"] = types.ModuleType("lifecycle_msgs.msg")
+        mods["lifecycle_msgs.msg"].Transition = types.SimpleNamespace(
+            TRANSITION_CONFIGURE=1, TRANSITION_ACTIVATE=3
+        )
     for name, mod in mods.items():
         monkeypatch.setitem(sys.modules, name, mod)
+    # the launch files' actions, imported afresh on the stand-ins (and dropped after the test)
+    spec = importlib.util.find_spec("reconfig_insmc.launch_actions")
+    actions = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, actions)
+    spec.loader.exec_module(actions)
 
 
 def _load_launch_file(name: str):
@@ -279,12 +325,29 @@ def _node_parameters(kwargs: dict) -> dict:
     return params
 
 
-def _described(launch_file: str, values: dict) -> tuple[list, list]:
+def _actions(launch_file: str, values: dict) -> tuple[list, list]:
+    """Return (the declared arguments, the actions the launch file gives for ``values``)."""
     ld = _load_launch_file(launch_file).generate_launch_description()
     declared = {e.name: e.default_value for e in ld.entities if hasattr(e, "default_value")}
     context = {**declared, **values}
     (opaque,) = [e for e in ld.entities if hasattr(e, "function")]
-    return list(declared), [n.kwargs for n in opaque.function(context)]
+    return list(declared), opaque.function(context)
+
+
+def _described(launch_file: str, values: dict) -> tuple[list, list]:
+    """Return (the declared arguments, the Node arguments of every node launched)."""
+    declared, actions = _actions(launch_file, values)
+    return declared, [a.kwargs for a in actions if hasattr(a, "kwargs")]
+
+
+def _planned_parameters(spec) -> dict:
+    """Return the parameters the plan gives a node under launch (a module: no autostart)."""
+    expected = dict(spec.parameters)
+    if spec.params_doc:
+        expected.update(spec.params_doc[f"{spec.namespace}/{spec.name}"]["ros__parameters"])
+    if spec.role == "module":
+        expected["autostart"] = False
+    return expected
 
 
 def test_arm_launch_file_describes_the_plan(monkeypatch, tmp_path):
@@ -299,10 +362,7 @@ def test_arm_launch_file_describes_the_plan(monkeypatch, tmp_path):
         ("reconfig_insmc", s.executable, s.name, s.namespace) for s in plan
     ]
     for node, spec in zip(nodes, plan):
-        expected = dict(spec.parameters)
-        if spec.params_doc:
-            expected.update(spec.params_doc[f"{spec.namespace}/{spec.name}"]["ros__parameters"])
-        assert _node_parameters(node) == expected
+        assert _node_parameters(node) == _planned_parameters(spec)
     # the JSON run description stays a string (inline, launch_ros would read it as YAML)
     assert isinstance(_node_parameters(nodes[0])["run_meta"], str)
     _, no_rec = _described("arm.launch.py", {**values, "record": "false"})
@@ -346,8 +406,63 @@ def test_module_launch_file_adds_one_module_node(monkeypatch, tmp_path):
         "controller",
     )
     c3 = load_arm_config("c3")
-    expected = module_node(c3, "joint3", "insmc", "unused").params_doc["/joint3/controller"]
-    assert _node_parameters(node) == expected["ros__parameters"]
+    assert _node_parameters(node) == _planned_parameters(
+        module_node(c3, "joint3", "insmc", "unused")
+    )
+
+
+def _assert_managed(actions: list, executable_of) -> int:
+    """
+    Check that each module node is a LifecycleNode that launch configures, then activates.
+
+    Its actions: the node, a handler of its transition from ``configuring`` to ``inactive``
+    that asks it to activate, and the request to configure it; any other node is a Node alone.
+    Returns how many module nodes there were.
+    """
+    from lifecycle_msgs.msg import Transition
+
+    launch_ros = sys.modules["launch_ros.actions"]
+    i, modules = 0, 0
+    while i < len(actions):
+        node = actions[i]
+        if executable_of(node) != "module_controller":
+            assert type(node) is launch_ros.Node
+            i += 1
+            continue
+        assert isinstance(node, launch_ros.LifecycleNode)
+        handler, configure = actions[i + 1].event_handler, actions[i + 2].event
+        assert handler.target is node
+        assert (handler.start_state, handler.goal_state) == ("configuring", "inactive")
+        (activate,) = handler.entities
+        for event, transition in ((configure, Transition.TRANSITION_CONFIGURE),
+                                  (activate.event, Transition.TRANSITION_ACTIVATE)):
+            assert event.transition_id == transition
+            others = [a for a in actions if a is not node]
+            assert event.matcher(node) and not any(event.matcher(a) for a in others)
+        i, modules = i + 3, modules + 1
+    return modules
+
+
+def test_launch_files_start_module_nodes_managed_and_drive_their_transitions(
+    monkeypatch, tmp_path
+):
+    _stub_launch(monkeypatch)
+
+    def exe(action):
+        return action.kwargs["executable"]
+
+    _, arm = _actions("arm.launch.py", {"config": "c3", "output": str(tmp_path)})
+    assert _assert_managed(arm, exe) == 3
+    assert [exe(a) for a in arm if hasattr(a, "kwargs")] == [
+        s.executable for s in arm_plan("c3", output=tmp_path)
+    ]
+    _, one = _actions("module.launch.py", {"config": "c3", "module": "joint3",
+                                           "output": str(tmp_path)})
+    assert _assert_managed(one, exe) == 1
+    # in one process, arm_host moves its module nodes through their transitions itself
+    _, host = _actions("arm.launch.py", {"config": "c3", "output": str(tmp_path),
+                                         "processes": "one"})
+    assert _assert_managed(host, exe) == 0 and [exe(a) for a in host] == ["arm_host"]
 
 
 def test_launch_files_load_with_launch_ros(tmp_path):
@@ -372,7 +487,7 @@ def test_launch_files_load_with_launch_ros(tmp_path):
                 values[entity.name] = entity.default_value[0].text
         context.launch_configurations.update(values)
         (opaque,) = [e for e in ld.entities if type(e).__name__ == "OpaqueFunction"]
-        nodes = opaque.execute(context)
+        nodes = [a for a in opaque.execute(context) if hasattr(a, "node_package")]
         assert len(nodes) == count
         assert {n.node_package for n in nodes} == {"reconfig_insmc"}
 
