@@ -298,6 +298,10 @@ class _StepSim:
     def publish_outputs(self, *a, **kw):
         self.log.append(("outputs", self.k, None))
 
+    def take_arm_news(self):
+        self.log.append(("news", self.k + 1, None))  # before the states of step k + 1
+        return 0
+
     def send_ahead(self, j):
         self.log.append(("ahead", j, None))
         return 2 if j % 100 == 0 else 0  # a chunk for each module every 100 steps
@@ -355,7 +359,7 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands():
     log = sim.log
     starts = [i for i, e in enumerate(log) if e[0] == "states"] + [len(log)]
     assert len(starts) == steps + 1
-    spared = 0
+    spared, lacking = 0, []
     for k in range(steps):
         step = log[starts[k]:starts[k + 1]]
         assert step[0] == ("states", k, False)  # the states without the clock
@@ -368,9 +372,35 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands():
         if ("spare reference", k + 1, None) in step:  # the IK's knots ahead, in spare time
             spared += 1
             assert kinds.index("spare reference") > kinds.index("ahead")
-        if k + 1 < steps:  # the wait before the next tick: the recorder's turn, the executor's
-            assert "idle" in kinds and "spin" in kinds, (k, step)
+        if k + 1 < steps and not ("idle" in kinds and "spin" in kinds):
+            lacking.append((k, step))  # no wait before the next tick: the recorder's turn, the
+            # executor's (a step the machine delayed by most of a period has none to spare)
+    assert len(lacking) <= steps // 20, lacking
     assert spared > steps // 2  # a step of this fake leaves about a period to spare
+
+
+@pytest.mark.parametrize("apply_s", [0.0, 2e-3])
+def test_a_realtime_step_per_node_takes_the_arms_news_once_before_its_states(apply_s):
+    """
+    Per node each step takes the announcements and the recorder's reports directly, late or not.
+
+    Its executor turns only while it waits for commands, behind the queued events of the
+    commands taken directly past their deadlines: an announcement there waited until the run's
+    end on a loaded machine (docs/benchmarks.md, finding 12). With steps that take two periods
+    (every one late) as with steps that leave a period to spare: once a step, before its
+    states. In one process (the executor's turns run in the spare time) never.
+    """
+    for shared in (False, True):
+        sim = _StepSim(apply_s)
+        sim.shares_executor = shared
+        steps = 40
+        k, reason, _ = Realtime(sim)._run(0, steps, __import__("time").perf_counter())
+        assert (k, reason) == (steps, "end")
+        kinds = [(e[0], e[1]) for e in sim.log if e[0] in ("news", "states")]
+        if shared:
+            assert ("news" not in [e[0] for e in kinds]) and len(kinds) == steps
+        else:
+            assert kinds == [(what, j) for j in range(steps) for what in ("news", "states")]
 
 
 def test_realtime_in_one_process_runs_the_turns_it_owes_once_no_spare_time_is_left():

@@ -176,7 +176,7 @@ class PlantSimulator(Node):
         self.modules = ModuleSet(self.get_logger(), self.refuse_module)
         self.recorder_matching = RecorderMatching()
         #: the arm's own news: the modules' announcements and the recorder's matches. A
-        #: realtime step takes them directly in its spare time (:meth:`take_arm_news`)
+        #: realtime step per node takes them directly before its tick (:meth:`take_arm_news`)
         self.news_subs = (
             self.create_subscription(
                 DiagnosticStatus, interfaces.MODULES, self.modules.on_announce,
@@ -378,11 +378,12 @@ class PlantSimulator(Node):
         """
         Take the announcements and the recorder's reports that have arrived, at once.
 
-        With rcl's take, as :meth:`take_arrived_commands`. A realtime step per node turns the
-        executor only while it waits for its commands, and past the deadline it takes them
-        directly (finding 12): the events of those commands stay queued before any other, and
-        on a loaded machine an announcement then waited for the executor until the run's end
-        (a restarted node, 13 s). Return how many messages were taken.
+        With rcl's take, as :meth:`take_arrived_commands`; a realtime step per node does it
+        once, before its tick, late or not. Such a step turns the executor only while it waits
+        for its commands, and past the deadline it takes them directly (finding 12): the events
+        of those commands stay queued before any other, and on a loaded machine an
+        announcement then waited for the executor until the run's end (a restarted node, 13 s).
+        Return how many messages were taken.
         """
         return sum(rc.take_arrived(sub) for sub in self.news_subs)
 

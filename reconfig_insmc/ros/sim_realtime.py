@@ -142,6 +142,8 @@ class Realtime(Stepper):
         knots_left = shared  # shared: reference rows that solve the IK are left for spare time
         while k < steps:
             tick = start + k * h
+            if not shared:  # every step, whether late or not (take_arm_news)
+                sim.take_arm_news()
             now = time.perf_counter()
             if now < tick:
                 collect_if_due(tick - now)
@@ -169,8 +171,7 @@ class Realtime(Stepper):
                                     owed -= 1
                         now = time.perf_counter()
                 else:
-                    sim.take_arm_news()
-                    time.sleep(max(0.0, tick - time.perf_counter() - 2e-4))
+                    time.sleep(max(0.0, tick - now - 2e-4))
                 while time.perf_counter() < tick:
                     pass
             if now <= tick + h:

@@ -69,6 +69,9 @@ class SimulatorPort(Protocol):
     def take_directly_counted(self) -> int:
         """Return the executor events of the messages taken directly since last asked."""
 
+    def take_arm_news(self) -> int:
+        """Take the announcements and the recorder's reports that have arrived; how many."""
+
     def get_logger(self) -> Any:
         """Return the node's logger."""
 
