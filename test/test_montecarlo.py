@@ -236,7 +236,7 @@ def test_an_aborted_sample_is_a_row_with_its_event(tmp_path):
 
 
 def test_a_sample_the_model_cannot_start_is_a_row(cfg_a, monkeypatch):
-    def broken(cfg, kind, duration):
+    def broken(cfg, kind, duration, check_overruns=True):
         raise ArithmeticError("no initial state")
 
     monkeypatch.setattr(mc, "simulate", broken)
@@ -274,10 +274,10 @@ def test_bad_arguments_give_one_error_line_and_exit_2(args, tmp_path, capsys):
 def test_both_controllers_run_on_the_plant_of_their_row(cfg_a, monkeypatch):
     seen = []
 
-    def recording(cfg, kind, duration):
+    def recording(cfg, kind, duration, check_overruns=True):
         if duration == 0.01:  # the runs, not the two steps that name the metric columns
-            seen.append((kind, cfg))
-        return simulate(cfg, kind, duration)
+            seen.append((kind, cfg, check_overruns))
+        return simulate(cfg, kind, duration, check_overruns=check_overruns)
 
     monkeypatch.setattr(mc, "simulate", recording)
     calls = []
@@ -293,8 +293,9 @@ def test_both_controllers_run_on_the_plant_of_their_row(cfg_a, monkeypatch):
     )
     assert [c[:2] for c in calls] == [(0, 4), (1, 4), (2, 4), (3, 4), (4, 4)]
     assert calls[-1][2] == pytest.approx(4 * 0.01) == res["sim_s"]
-    assert sorted(k for k, _ in seen) == ["insmc", "insmc", "smc", "smc"]
-    plants = [cfg for _, cfg in seen]
+    assert sorted(k for k, _, _ in seen) == ["insmc", "insmc", "smc", "smc"]
+    assert not any(check for _, _, check in seen)  # a study's rows: no timing in them
+    plants = [cfg for _, cfg, _ in seen]
     for i in range(2):
         plant, params = mc.draw_plant(cfg_a, mc.sample_seed(4, i), 0.2)
         assert plants.count(plant) == 2  # SMC and INSMC, on the same drawn plant

@@ -332,6 +332,12 @@ def test_a_step_slower_than_its_period_is_a_named_event(site):
     assert len(over) == 1 and over[0].module == "joint2" and over[0].count == 20
     assert "law 'slowlaw'" in over[0].detail and "longer than the control period" in over[0].detail
     assert over[0].t == 0.0 and over[0].t_end == pytest.approx(0.019)
+    # a study's run leaves the check out: its rows do not depend on the machine's timing
+    from reconfig_insmc.analysis.montecarlo import run_sample
+
+    row = run_sample((0, "insmc", 0, cfg, 0.02, {}))
+    assert row["steps"] == 20 and row["aborted"] is None
+    assert [e for e in row["events"] if e["kind"] == "controller_overrun"] == []
 
 
 # --------------------------------------------------------------------------- through ROS

@@ -171,12 +171,15 @@ def run_sample(task: tuple, diagnostics: Callable | None = None) -> dict:
     A run that aborts (harmonic-drive overload, non-finite state, or an error of the model on a
     drawn plant) gives a row with its event and no metrics. ``diagnostics(cfg, controller,
     arrays)`` (a module-level function, so that it pickles) adds its numbers to the metrics of
-    a completed run.
+    a completed run. No overrun check (``simulate(check_overruns=False)``): a step's processor
+    time, as the thread's clock reads it, depends on the machine and its moment, and a study's
+    rows are the same bytes on any executor and any machine (a loaded CI machine once counted
+    a ``controller_overrun`` under ``--jobs 2`` and not under ``--jobs 1``).
     """
     sample, controller, seed, cfg, duration, params = task
     row = {"sample": sample, "controller": controller, "seed": seed, "params": params}
     try:
-        arrays, events, counters = simulate(cfg, controller, duration)
+        arrays, events, counters = simulate(cfg, controller, duration, check_overruns=False)
     except Exception as exc:  # the drawn plant breaks the model: a result, not a crash
         detail = " ".join(f"{type(exc).__name__}: {exc}".split())
         ev = {"t": 0.0, "kind": "simulation_error", "module": "arm", "detail": detail, "count": 1}

@@ -361,16 +361,22 @@ class ClosedLoop(SimulationCore):
     :meth:`commands` steps every module's law and turns a law that fails (raises, returns no
     finite float) into a :class:`SimulationAborted` with the event ``controller_failed``, and
     a step whose processor time exceeds the control period into the event
-    ``controller_overrun``; both name the module and the law.
+    ``controller_overrun``; both name the module and the law. ``check_overruns=False`` leaves
+    that check out (a study: its outputs must not depend on the machine's timing).
     """
 
-    def __init__(self, cfg: ArmConfig, kind: str, share_reference: bool = False):
+    def __init__(
+        self, cfg: ArmConfig, kind: str, share_reference: bool = False,
+        check_overruns: bool = True,
+    ):
         super().__init__(cfg, share_reference)
         self.kind = kind
         self.controllers = [module_law(m, kind, self.h) for m in cfg.modules]
         self.law_names = [c.kind for c in self.controllers]
         self.overruns: list[PlantEvent | None] = [None] * cfg.n
         self.clock = StepClock(self.h)
+        #: the wall time (s) past which a step is asked of the clock; inf: never
+        self.suspect_s = self.h if check_overruns else math.inf
 
     def reset_laws(self, meas: list[ModuleMeasurement], refs: list[JointReference], t: float):
         """Start every module's law (:meth:`DecentralizedLaw.reset`) at t (s)."""
@@ -397,7 +403,7 @@ class ClosedLoop(SimulationCore):
         ``controller_overrun``.
         """
         out = []
-        clock, h = self.clock, self.h
+        clock, h = self.clock, self.suspect_s
         clock.tick()
         w0 = wall_clock()
         for c, m, r in zip(self.controllers, meas, refs):  # module i = len(out)
@@ -463,12 +469,14 @@ def simulate(
     kind: str,
     duration: float | None = None,
     progress: Callable[[float, float], None] | None = None,
+    check_overruns: bool = True,
 ) -> tuple[dict, list[PlantEvent], dict]:
     """
     Run the closed loop in one process.
 
     Returns (time series arrays, events, counters). The run stops early, with a named event, on
-    a harmonic-drive overload or a non-finite state.
+    a harmonic-drive overload or a non-finite state. ``check_overruns=False``: no
+    ``controller_overrun`` events (:class:`ClosedLoop`), whatever the machine's timing.
 
     Python's cyclic garbage collector is off during the loop, which makes no reference cycles
     (``test_simulation.py``): its full passes walk every object of the process (1e5 of them
@@ -480,7 +488,7 @@ def simulate(
     IK's code and data stay in the processor's caches between the knots.
     """
     duration = cfg.simulation.duration if duration is None else duration
-    loop = ClosedLoop(cfg, kind, share_reference=True)
+    loop = ClosedLoop(cfg, kind, share_reference=True, check_overruns=check_overruns)
     steps = int(round(duration / loop.h))
     rec = Recorder(cfg.n, steps)
     ahead = REFERENCE_AHEAD_STEPS
