@@ -225,6 +225,11 @@ def test_a_restarted_node_taken_off_the_arm_ends_the_wait():
     assert sim.resent == [] and ls.rejoin_at == {}
 
 
+#: the steps a test of this fake excuses for having no spare time, 1 in this many: the fake
+#: steps on the wall clock, and a loaded machine delays some by most of a period (3 of 60 once)
+SPARELESS_AT_MOST = 10
+
+
 class _StepSim:
     """A simulator for ``Realtime._run`` in one process: commands arrive as the states go out."""
 
@@ -339,8 +344,8 @@ def test_realtime_in_one_process_gives_the_spare_time_callbacks_a_turn_at_least_
     if forced:
         assert len(unbounded) == steps // (_IDLE_AT_LEAST_EVERY + 1)
         assert all(b - a == _IDLE_AT_LEAST_EVERY + 1 for a, b in zip(unbounded, unbounded[1:]))
-    else:
-        assert unbounded == [] and len(set(during)) >= steps - 2
+    else:  # a step the machine delayed by most of a period leaves none to spare (1 in 10)
+        assert unbounded == [] and len(set(during)) >= steps - steps // SPARELESS_AT_MOST
 
 
 def test_realtime_in_one_process_sends_the_clock_after_the_commands():
@@ -375,7 +380,7 @@ def test_realtime_in_one_process_sends_the_clock_after_the_commands():
         if k + 1 < steps and not ("idle" in kinds and "spin" in kinds):
             lacking.append((k, step))  # no wait before the next tick: the recorder's turn, the
             # executor's (a step the machine delayed by most of a period has none to spare)
-    assert len(lacking) <= steps // 20, lacking
+    assert len(lacking) <= steps // SPARELESS_AT_MOST, lacking
     assert spared > steps // 2  # a step of this fake leaves about a period to spare
 
 
