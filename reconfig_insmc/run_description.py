@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import yaml
 
 from reconfig_insmc.core.config import ArmConfig, load_arm_config
-from reconfig_insmc.core.interfaces import INTERFACE_VERSION, INTERFACE_VERSION_KEY
+from reconfig_insmc.core.interfaces import AUTOSTART, INTERFACE_VERSION, INTERFACE_VERSION_KEY
 from reconfig_insmc.core.module_params import module_parameters
 from reconfig_insmc.core.registry import law_names
 from reconfig_insmc.ros.arm_host import PlanError
@@ -39,9 +39,6 @@ __all__ = [
 PACKAGE = "reconfig_insmc"
 SIMULATOR, MODULE, RECORDER = "plant_simulator", "module_controller", "mcap_recorder"
 MODULE_NODE_NAME = "controller"  #: a module node is /<module>/controller
-#: a module node's parameter: configure and activate itself at start (true, the runner's own
-#: processes) or wait for ``~/change_state`` (false: arm_host or launch drives its transitions)
-AUTOSTART = "autostart"
 
 
 def _check_law(controller: str) -> None:

@@ -371,32 +371,28 @@ def _kill_and_restart_joint2(
     write_module_params(load_arm_config("a").with_duration(10.0), "insmc", params2, only="joint2")
     log2 = tmp_path / "joint2.log"
     restarted = _start_module(params2, "joint2", did, log2, True)
+    cli = killed = None
     try:
         wait_until(lambda: "primed" in read(log2), 120, "the new node's imports", restarted)
-    except BaseException:
-        _stop(restarted)
-        raise
-    cli = _Cli(
-        tmp_path,
-        [
-            "--config",
-            "a",
-            "--controller",
-            "insmc",
-            "--mode",
-            mode,
-            "--duration",
-            # wall time for the restarted node's process to import, then for its node to start
-            # and be discovered, while the simulator runs on (a 5 s run sometimes ended first)
-            "10",
-            "--step-timeout",
-            str(step_timeout),
-            "--domain-id",
-            str(did),
-        ],
-    )
-    killed = None
-    try:
+        cli = _Cli(
+            tmp_path,
+            [
+                "--config",
+                "a",
+                "--controller",
+                "insmc",
+                "--mode",
+                mode,
+                "--duration",
+                # wall time for the restarted node to start and be discovered, while the
+                # simulator runs on (a 5 s run sometimes ended first)
+                "10",
+                "--step-timeout",
+                str(step_timeout),
+                "--domain-id",
+                str(did),
+            ],
+        )
         wait_until(
             lambda: "episode 0 at" in cli.sim_log(), 120, "the first episode", cli.p, cli.logs
         )
@@ -430,7 +426,8 @@ def _kill_and_restart_joint2(
         code = cli.p.wait(timeout=300)
     finally:
         _stop(restarted)
-        cli.stop()
+        if cli is not None:
+            cli.stop()
         left = leftovers_killed(did)
     assert left == []
     return code, read(cli.se), killed, cli.out, cli.logs()

@@ -68,6 +68,9 @@ INACTIVE = "inactive"  #: message of the /modules announcement of a module node 
 #: module lost and not rejoined (``degraded``), or the run stopped early (``failed``)
 FINAL_RUN_STATES = ("finished", "degraded", "failed")
 PARAM_PREFIX = "param:"  #: /modules announcement values: param:<name> = JSON value
+#: a module node's parameter: configure and activate itself at start (true, the runner's own
+#: processes) or wait for ``~/change_state`` (false: arm_host or launch drives its transitions)
+AUTOSTART = "autostart"
 
 
 def step_time_ns(k: int, period_ns: int) -> int:

@@ -403,7 +403,7 @@ class ClosedLoop(SimulationCore):
         ``controller_overrun``.
         """
         out = []
-        clock, h = self.clock, self.suspect_s
+        clock, suspect = self.clock, self.suspect_s
         clock.tick()
         w0 = wall_clock()
         for c, m, r in zip(self.controllers, meas, refs):  # module i = len(out)
@@ -417,7 +417,7 @@ class ClosedLoop(SimulationCore):
                 except LawFailure as exc:
                     self._failed(len(out), t, exc.problem)
             w1 = wall_clock()
-            if w1 - w0 > h:
+            if w1 - w0 > suspect:
                 took = clock.overran(w0, w1)
                 if took is not None:
                     self._overrun(len(out), t, took)

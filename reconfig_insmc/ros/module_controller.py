@@ -87,7 +87,8 @@ _DESCRIPTIONS = {
     "mount.rpy_rad": "mounting in the previous flange frame: roll, pitch, yaw (rad)",
     "announce": "announce the module on the latched /modules topic",
     "heartbeat_rate_hz": "status on /diagnostics per second of wall time (0: none)",
-    "autostart": "configure and activate the node at start (false: wait for ~/change_state)",
+    interfaces.AUTOSTART: "configure and activate the node at start (false: wait for "
+    "~/change_state)",
 }
 
 
@@ -131,7 +132,7 @@ def node_parameters() -> dict:
             for name, p in laws.items()
         }
     )
-    spec["autostart"] = rc.Param(True, _DESCRIPTIONS["autostart"])
+    spec[interfaces.AUTOSTART] = rc.Param(True, _DESCRIPTIONS[interfaces.AUTOSTART])
     spec["heartbeat_rate_hz"] = rc.Param(
         1.0, _DESCRIPTIONS["heartbeat_rate_hz"], range=(0.0, 100.0)
     )
@@ -183,7 +184,7 @@ class ModuleController(LifecycleNode):
     # ------------------------------------------------------------------ lifecycle
     def start(self, force: bool = False) -> None:
         """Configure and activate the node (``autostart``, or ``force``); raise its error."""
-        if not (force or self._declared["autostart"]):
+        if not (force or self._declared[interfaces.AUTOSTART]):
             return
         self._starting = True  # its error is the process's one line, not a log line too
         try:

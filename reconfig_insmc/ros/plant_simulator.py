@@ -774,8 +774,12 @@ class PlantSimulator(Node):
         elif self.outputs.pub_diag.get_subscription_count() == 0:
             self._held_events.append(ev)
         else:
-            h = self.layout.simulation.control_period
-            self.outputs.publish_event(ev, int(round(h * 1e9)), h)
+            self._publish_before_plant(ev)
+
+    def _publish_before_plant(self, ev: PlantEvent) -> None:
+        """Publish an event from before the first plant, its time on the layout's period."""
+        h = self.layout.simulation.control_period
+        self.outputs.publish_event(ev, int(round(h * 1e9)), h)
 
     def send_held_events(self, wait_s: float) -> None:
         """Publish the events held before a reader of ``/diagnostics`` matched (wait wait_s)."""
@@ -784,10 +788,9 @@ class PlantSimulator(Node):
         if wait_s > 0 and self.ex is not None and not self.stop:
             pub = self.outputs.pub_diag
             self.spin_until(lambda: pub.get_subscription_count() > 0, time.monotonic() + wait_s)
-        h = self.layout.simulation.control_period
         held, self._held_events = self._held_events, []
         for ev in held:
-            self.outputs.publish_event(ev, int(round(h * 1e9)), h)
+            self._publish_before_plant(ev)
 
     # ------------------------------------------------------------------ the run
     def prepare(self) -> None:
