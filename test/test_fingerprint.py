@@ -26,9 +26,9 @@ from reconfig_insmc.core.simulation import clear_shared_tracks, simulate
 
 DURATION_S = 1.0
 FINGERPRINTS = {
-    ("a", "smc"): "959aee10c581006cac85d80849956bba607fb64433ee2385fa5c0c452aec97ca",
-    ("c6", "smc"): "843e686fd3b221885921df14ec241bdaaf02d80e7114caf3be5f03cd391e10e0",
-    ("a", "insmc"): "f402fbc1242c69dccdfd194a5e0380cc25dd79da871b2ad1c7888ea2e20c1872",
+    ("a", "smc"): "9be8d5c8b5687cbe2ce1dea0758b5ccb6f3faa1353e5f065bdb44bee393cf040",
+    ("c6", "smc"): "2363d2175c4aa486ed6e577557de7b4e084ae6454aac499eea8e77a5b648cfcb",
+    ("a", "insmc"): "410477fade2f6eeb2b9ce185c307cb47616095b5101586a7e4aa58286673d8bb",
 }
 
 

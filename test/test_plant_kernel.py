@@ -279,9 +279,8 @@ def test_the_entries_are_the_dispatchers_machine_code():
     cfg = load_arm_config("c3")
     plants = [Plant(cfg) for _ in range(2)]
     dispatched = plants[1]
-    dispatching = (kn.first_stage_at, kn.next_stage_at, kn.last_stage_at)
-    assert all(f is not g for f, g in zip(dispatched._stages, dispatching))
-    dispatched._stages = dispatching
+    assert dispatched._period is not kn.period_at and dispatched._terms_at is not kn.terms_at
+    dispatched._period, dispatched._terms_at = kn.period_at, kn.terms_at
     for p in plants:
         p.consistent_initial_state(np.array(cfg.task.ik_guess), np.zeros(cfg.n))
     h = cfg.simulation.control_period
@@ -299,26 +298,81 @@ def test_the_entries_are_the_dispatchers_machine_code():
 
 
 def _integrate_with_array_arguments(p, tau, t0, t1):
-    """Plant._integrate as it was: the kernel's functions called with the arrays."""
-    import pinocchio as pin
-
+    """Plant._integrate stage by stage: the kernel's functions called with the arrays."""
     n, nq, w = p.substeps, p.nq, p._w
     h = (t1 - t0) / n
     hh, h6 = 0.5 * h, h / 6.0
-    q, v = p._xs[:nq], p._xs[nq:]
     w[kn.X] = p.x
     w[kn.TAU, :p.n] = tau
+
+    def terms():
+        kn.rigid_body_terms(w[kn.XS], nq, p._body, p._rb, *p._terms)
+
     for j in range(n):
         t = t0 + j * h
         assert kn.stage(w, 0, 0.0, p._zeros, nq, p._idx, p._par, p._drv)[0] == 0
         for s, c, ts in ((1, hh, t), (2, hh, t + hh), (3, h, t + hh)):
-            pin.computeAllTerms(p.model, p.data, q, v)
+            terms()
             code = kn.next_stage(w, s, c, p._idx, p._par, p._drv, p._geo, p._ptr, ts, p._lf)
             assert code[0] == 0
-        pin.computeAllTerms(p.model, p.data, q, v)
+        terms()
         kn.last_stage(w, h6, p._geo, p._ptr, t + h, p._lf)
     p.x = w[kn.X].copy()
     p.t = t1
+
+
+_ARMS = {
+    "a": lambda: load_arm_config("a"),
+    "b": lambda: load_arm_config("b"),
+    "c6": lambda: load_arm_config("c6"),
+    "c3 spatial": lambda: _spatial(load_arm_config("c3")),
+    "c3 tilted": lambda: _tilted(load_arm_config("c3"), 0.3),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_ARMS))
+def test_the_rigid_body_terms_equal_pinocchios(name):
+    """
+    plant_kernel.rigid_body_terms against Pinocchio's computeAllTerms, at random states.
+
+    M and the nonlinear effects C(q, v) v + g (Pinocchio's CRBA and RNEA), the joints' world
+    Jacobian, the end effector's parent joint's placement, and its spatial velocity and
+    velocity-product acceleration in its own frame: what the constrained solve reads.
+    """
+    import pinocchio as pin
+
+    p = Plant(_ARMS[name]())
+    data = p.model.createData()
+    par = p.model.frames[p.arm.ee_frame].parentJoint
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        q, v = rng.uniform(-2.5, 2.5, p.nq), rng.uniform(-4.0, 4.0, p.nq)
+        m, nle, jac = p._rigid_body_terms(q, v)
+        pin.computeAllTerms(p.model, data, q, v)
+        scale = np.abs(data.M).max()
+        assert np.abs(m - data.M).max() <= 1e-13 * scale
+        assert np.abs(nle - data.nle).max() <= 1e-13 * (1.0 + np.abs(data.nle).max())
+        assert np.abs(jac - data.J).max() <= 1e-13
+        rt, op, vl, al = p._terms[3:]
+        assert np.abs(rt.T - data.oMi[par].rotation).max() <= 1e-14
+        assert np.abs(op - data.oMi[par].translation).max() <= 1e-14
+        assert np.abs(vl - data.v[par].vector).max() <= 1e-13 * (1.0 + np.abs(vl).max())
+        assert np.abs(al - data.a[par].vector).max() <= 1e-13 * (1.0 + np.abs(al).max())
+
+
+def test_the_compiled_plant_refuses_joints_it_does_not_model():
+    """A prismatic joint, or a joint after its child: refused by name, not integrated wrongly."""
+    import pinocchio as pin
+
+    plant = Plant(load_arm_config("a"))
+    model = pin.Model()
+    j = model.addJoint(0, pin.JointModelPZ(), pin.SE3.Identity(), "slide")
+    model.appendBodyToJoint(j, pin.Inertia.Random(), pin.SE3.Identity())
+    model.addFrame(pin.Frame("end_effector", j, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+    plant.model, plant.nq = model, 1
+    plant.arm = dataclasses.replace(plant.arm, ee_frame=model.getFrameId("end_effector"))
+    with pytest.raises(RuntimeError, match="revolute"):
+        plant._bodies()
 
 
 @pytest.mark.parametrize("name", ["a", "c6"])
@@ -346,10 +400,10 @@ def test_the_context_reaches_the_plants_own_arrays(name):
 def test_a_context_refuses_arrays_of_another_layout():
     """Wrong dtype, shape or memory order: the addresses would be read wrongly, so refused."""
     p = Plant(load_arm_config("a"))
-    good = (p._w, p._idx, p._par, p._drv, p._geo, p._lf, p._ptr)
+    good = (p._w, p._idx, p._par, p._drv, p._geo, p._lf, p._ptr, p._body, p._rb, p._rep)
     assert kn.context(*good).tolist()[:7] == p._ptr.tolist()
     for i, bad in ((0, np.asfortranarray(p._w)), (1, p._idx.astype(np.int32)),
-                   (3, p._drv[:, :3]), (5, p._lf[:-1])):
+                   (3, p._drv[:, :3]), (5, p._lf[:-1]), (7, p._body[:-1]), (9, p._rep[:-1])):
         args = list(good)
         args[i] = bad
         with pytest.raises(ValueError, match="C-contiguous"):

@@ -7,7 +7,7 @@ Restarts of a law after a hold: bumpless, and without windup (docs/derivation.md
 * INSMC's conditional integration holds v and w only in a clipped step whose increment would
   drive the command further into the limit; in a run that never clips it changes nothing, bit
   for bit (A and B, nominal).
-* A fault the old law did not survive (INSMC restarted 0.48 rad off its path after a 2 s hold
+* A fault the old law did not survive (INSMC restarted 0.70 rad off its path after a 2.5 s hold
   overloaded a drive) is survived with the anti-windup on, and aborts with it off.
 """
 
@@ -143,7 +143,7 @@ def test_the_anti_windup_changes_nothing_in_a_run_that_never_clips(config):
 
 
 def test_a_restart_that_overloaded_a_drive_is_survived_with_the_anti_windup():
-    """Joint2 of A held 2 s from 2.0 s (0.48 rad off), INSMC restarted: no overload now."""
+    """Joint2 of A held 2.5 s from 2.0 s (0.70 rad off), INSMC restarted: no overload now."""
     cfg = load_arm_config("a")
     outcomes = {}
     for mode in ("off", "conditional"):
@@ -152,8 +152,8 @@ def test_a_restart_that_overloaded_a_drive_is_survived_with_the_anti_windup():
             mods[1], gains={**mods[1].gains, "insmc": {**mods[1].gains["insmc"],
                                                        "anti_windup": mode}})
         run = restart_after_hold(dataclasses.replace(cfg, modules=tuple(mods)), "insmc", 1,
-                                 2000, 4000, "insmc", 7000)
+                                 2000, 4500, "insmc", 7000)
         outcomes[mode] = run
-        assert abs(run.error[4000]) > 0.3
+        assert abs(run.error[4500]) > 0.6
     assert outcomes["off"].aborted is not None and outcomes["off"].aborted.kind == "hd_overload"
     assert outcomes["conditional"].aborted is None

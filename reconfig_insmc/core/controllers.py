@@ -154,17 +154,61 @@ def vgsta_phi(s: float, kappa3: float) -> tuple[float, float]:
     return phi1, phi2
 
 
+# the nominal constants of a model-based law (:func:`nominal_constants`), the first entries of
+# its constants array: gamma, 1/b = I_m gamma, eq. (24)'s b_f, f_c, f_s, f_tau, eq. (2)'s
+# estimate constants (harmonic_drive.estimate_constants), the nominal torque limit, the period
+GAMMA, BINV, BF, FC, FS, FTAU, CF, CFK, CW, WG, MARGIN, LIM, H = range(13)
+NNOM = 13
+
+
+def nominal_constants(nominal: NominalModel, period: float) -> tuple[float, ...]:
+    """Return the :data:`NNOM` nominal constants of a model-based law (the layout above)."""
+    fr = nominal.friction
+    return (
+        float(nominal.gear_ratio), nominal.rotor_inertia * nominal.gear_ratio,
+        fr.b_f, fr.f_c, fr.f_s, fr.f_tau, *estimate_constants(nominal.harmonic_drive),
+        float(nominal.torque_limit), float(period),
+    )
+
+
+def nominal_terms(c, theta_m: float, dtheta_m: float, q: float, last_u: float) -> tuple:
+    """
+    Return (theta, dtheta, f_hat, tau_fc_hat, out): what every model-based law starts from.
+
+    ``c``: the law's constants (:func:`nominal_constants` first). The motor-side angle and rate
+    referred to the link (rad, rad/s), eq. (24)'s nominal friction and eq. (2)'s drive torque
+    estimate at tau_w = the last command (N m; ``out``: the estimate's tan() argument was
+    clamped to its domain). Plain floats: the in-process loop's compiled kernel
+    (:mod:`reconfig_insmc.core.loop_kernel`) compiles this very function.
+    """
+    gamma = c[GAMMA]
+    theta = theta_m / gamma
+    dtheta = dtheta_m / gamma
+    fhat = nominal_friction(dtheta, c[BF], c[FC], c[FS], c[FTAU])
+    tau, out = torque_law(theta - q, last_u, c[CF], c[CFK], c[CW], c[WG], c[MARGIN])
+    return theta, dtheta, fhat, tau, out
+
+
 class ModelBasedLaw(DecentralizedLaw):
     """
     The model-based laws' common part: the nominal terms (eq. 24's friction, eq. 2's torque).
 
     SMC and INSMC here, PID and ADRC in :mod:`reconfig_insmc.core.baselines`, build on it.
+    A law whose step is one plain function (:attr:`KERNEL` names it: SMC's and INSMC's) keeps
+    its constants in ``_c`` and its integral states in the list ``_st``; the in-process loop
+    compiles that function and runs it on the same constants and states
+    (:mod:`reconfig_insmc.core.loop_kernel`).
     """
+
+    #: the law's step as one plain function (st, c, q, theta_m, dtheta_m, y_r, dy_r, d2y_r,
+    #: last_u) -> (u_raw, out, terms), or None
+    KERNEL: str | None = None
 
     def __init__(self, nominal: NominalModel, gains: Mapping[str, Any], period: float):
         super().__init__(nominal, gains, period)
         self._hd_out = False
-        self._eq2 = estimate_constants(nominal.harmonic_drive)
+        self._c: tuple[float, ...] = nominal_constants(nominal, period)
+        self._st: list[float] = []
 
     def reset(
         self,
@@ -177,33 +221,39 @@ class ModelBasedLaw(DecentralizedLaw):
         self._hd_out = False
 
     def _nominal_terms(self, meas: ModuleMeasurement, t: float) -> tuple[float, ...]:
-        """
-        Return (theta, dtheta, f_hat, tau_fc_hat): what every model-based law starts from.
+        """(theta, dtheta, f_hat, tau_fc_hat) of :func:`nominal_terms`; the domain's event."""
+        theta, dtheta, fhat, tau, out = nominal_terms(
+            self._c, meas.theta_m, meas.dtheta_m, meas.q, self.last_u
+        )
+        if out or self._hd_out:
+            self._domain(out, meas, t)
+        return theta, dtheta, fhat, tau
 
-        The motor-side angle and rate referred to the link (rad, rad/s), eq. (24)'s nominal
-        friction and eq. (2)'s drive torque estimate (N m, :meth:`_tau_hat`).
-        """
-        gamma = self.nominal.gear_ratio
-        theta = meas.theta_m / gamma
-        dtheta = meas.dtheta_m / gamma
-        fr = self.nominal.friction
-        fhat = nominal_friction(dtheta, fr.b_f, fr.f_c, fr.f_s, fr.f_tau)
-        return theta, dtheta, fhat, self._tau_hat(meas, theta, t)
-
-    def _tau_hat(self, meas: ModuleMeasurement, theta: float, t: float) -> float:
-        # eq. (2) with tau_w = the last command (torque_estimate_clamped, its constants bound)
-        tau, out = torque_law(theta - meas.q, self.last_u, *self._eq2)
+    def _domain(self, out: bool, meas: ModuleMeasurement, t: float) -> None:
+        """Name eq. (2)'s estimate leaving its tan domain (``out``) when it starts."""
         if out and not self._hd_out:
+            torsion = meas.theta_m / self.nominal.gear_ratio - meas.q
             self.events.append(
                 ControllerEvent(
                     t,
                     "hd_model_out_of_domain",
-                    f"torsion {theta - meas.q:.4g} rad outside eq. (2)'s tan domain; "
-                    "estimate clamped",
+                    f"torsion {torsion:.4g} rad outside eq. (2)'s tan domain; estimate clamped",
                 )
             )
         self._hd_out = out
-        return tau
+
+    def _kernel_step(self, law, meas: ModuleMeasurement, ref: JointReference, t: float) -> float:
+        """Step with the law's plain function ``law``: its events, the limit, the command."""
+        check_finite(meas, ref, t)
+        u_raw, out, self._term_values = law(
+            self._st, self._c, meas.q, meas.theta_m, meas.dtheta_m, ref.position,
+            ref.velocity, ref.acceleration, self.last_u,
+        )
+        if out or self._hd_out:
+            self._domain(out, meas, t)
+        u = self._limit(u_raw, t)
+        self.last_u = u
+        return u
 
     _limit = DecentralizedLaw.limit
 
@@ -212,22 +262,104 @@ INITIALIZATIONS = ("converging", "paper")
 
 
 def initial_integral_states(
-    g: INSMCGains, e1: float, theta_rate: float
+    paper: bool, k1: float, k2: float, e1: float, theta_rate: float
 ) -> tuple[float, float]:
     """
     Return the integral states (z1(0), z2(0)) at the first step after a reset.
 
-    z1(0) = -e1(0) (eq. 8) in both cases, so s1(0) = 0. ``paper``: z2(0) = -e2(0) (eq. 10), so
-    s2(0) = 0; integrating (15) and (22) then gives, on s2 = 0,
-    ``de1 + (k1 - k2) e1 = -dy_r - (sigma1 - sigma2) tanh(eps1 s1) + de1(0) + dy_r(0)
-    + (k1 - k2) e1(0)``: the initial error is held. ``converging`` (docs/model.md, D13):
-    z2(0) = -k2 e1(0) - sigma2 tanh(eps1 s1(0)) removes that constant, so s2 = 0 implies
+    z1(0) = -e1(0) (eq. 8) in both cases, so s1(0) = 0. ``paper`` (the ``paper``
+    initialization): z2(0) = -e2(0) (eq. 10), so s2(0) = 0; integrating (15) and (22) then
+    gives, on s2 = 0, ``de1 + (k1 - k2) e1 = -dy_r - (sigma1 - sigma2) tanh(eps1 s1) + de1(0)
+    + dy_r(0) + (k1 - k2) e1(0)``: the initial error is held. ``converging`` (docs/model.md,
+    D13): z2(0) = -k2 e1(0) - sigma2 tanh(eps1 s1(0)) removes that constant, so s2 = 0 implies
     e1 -> 0, at the price of s2(0) = dtheta(0) + (k1 - k2) e1(0), a reaching phase.
     """
     z1 = -e1
-    if g.initialization == "paper":
-        return z1, -(theta_rate + g.k1 * e1)  # -e2(0), with s1(0) = 0
-    return z1, -g.k2 * e1  # sigma2 tanh(eps1 s1(0)) = 0 since s1(0) = 0
+    if paper:
+        return z1, -(theta_rate + k1 * e1)  # -e2(0), with s1(0) = 0
+    return z1, -k2 * e1  # sigma2 tanh(eps1 s1(0)) = 0 since s1(0) = 0
+
+
+# INSMC's constants after the nominal ones (INSMCController._c) and its states (_st)
+(K1, K2, SIG1, SIG2, EPS1, K3, EPSS, RHOF, EPSB, RHON, EPSPN, ADAPT, KAP3, KAPPA1, KAPPA2,
+ PAPER, CONDITIONAL) = (
+    NNOM + i for i in (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 13, 17, 21, 22, 23, 24, 25)
+)
+NINSMC = NNOM + 26
+STARTED, Z1, Z2, W, V = 0, 1, 2, 3, 7
+NSTATE_INSMC = 8
+
+
+def insmc_law(st, c, q, theta_m, dtheta_m, y_r, dy_r, d2y_r, last_u) -> tuple:
+    """
+    Return INSMC's step (eqs. 7-37): (u_raw (N m), out, the terms of TERM_NAMES).
+
+    ``st``: the states [started, z1, z2, w (4), v], integrated here by forward Euler over the
+    period; ``c``: the constants (:func:`insmc_constants`). Measurement (rad, rad/s, motor
+    angles motor side), reference (rad, rad/s; d2y_r is not used), the last command (N m).
+    Anti-windup by conditional integration: while the command is beyond the limit, the
+    increments of v and w that would drive it further in are held. Plain floats, so that the
+    module node calls it as it is and the in-process loop compiles it.
+    """
+    theta, dtheta, fhat, tau_hat, out = nominal_terms(c, theta_m, dtheta_m, q, last_u)
+    gamma, binv, h = c[GAMMA], c[BINV], c[H]
+    k1, k2, sigma1, sigma2, eps1 = c[K1], c[K2], c[SIG1], c[SIG2], c[EPS1]
+    # surfaces, eq. (7)-(18)
+    e1 = theta - y_r
+    de1 = dtheta - dy_r
+    if st[STARTED] == 0.0:  # the first step after a reset (D13)
+        st[Z1], st[Z2] = initial_integral_states(c[PAPER] != 0.0, k1, k2, e1, dtheta)
+        st[STARTED] = 1.0
+    z1, z2, v = st[Z1], st[Z2], st[V]
+    s1 = e1 + z1
+    th = math.tanh(eps1 * s1)
+    sech2 = 1.0 - th * th
+    yr2 = -k1 * e1 - sigma1 * th
+    e2 = dtheta - yr2
+    s2 = e2 + z2
+    # u0: friction compensation, eq. (24)-(28)
+    Y = friction_regressor(dtheta, c[FS], c[FTAU])
+    u01 = -c[RHOF] * sat(s2 / c[EPSB])
+    yu = 0.0
+    for n in range(4):
+        u02 = -c[ADAPT + n] * st[W + n]
+        u03 = -c[RHON + n] * sat(Y[n] * s2 / c[EPSPN + n])
+        yu += Y[n] * (u02 + u03)
+    u0 = fhat + u01 + yu
+    # u1: harmonic-drive torque and surface terms, eq. (29) corrected
+    drive = (sigma1 - sigma2) * eps1 * sech2 * (sigma1 * th + dy_r)
+    reach = c[K3] * sat(s2 / c[EPSS])
+    u1 = tau_hat / gamma + binv * (-(k1 - k2) * de1 + drive - reach)
+    # u2: variable-gain super twisting, eq. (33)-(36)
+    kappa1 = c[KAPPA1]
+    phi1, phi2 = vgsta_phi(s2, c[KAP3])
+    u2 = -binv * (kappa1 * phi1 + v)
+    u_raw = u0 + u1 + u2
+    terms = (e1, de1, s1, s2, e2, z1, z2, u0, u1, u2, u01, yu, fhat, tau_hat, reach,
+             kappa1 * phi1, v, u_raw)
+    # integrators, forward Euler over one control period
+    st[Z1] = z1 + h * (-e2 + k1 * e1)
+    st[Z2] = z2 + h * (-k2 * de1 + sigma2 * eps1 * sech2 * (sigma1 * th + dy_r))
+    # anti-windup, conditional integration: while clipped (the limit's own test), an increment
+    # is held if it would drive the command further into the limit
+    free = not (abs(u_raw) > c[LIM] and c[CONDITIONAL] != 0.0)
+    if free or s2 * u_raw >= 0.0:  # w's increment moves u by -Gamma Y^2 s2 h: toward 0
+        for n in range(4):
+            st[W + n] += h * Y[n] * s2
+    if free or phi2 * u_raw >= 0.0:  # v's moves u by -(1/b) kappa2 phi2 h
+        st[V] = v + h * c[KAPPA2] * phi2
+    return u_raw, out, terms
+
+
+def insmc_constants(nominal: NominalModel, g: INSMCGains, period: float) -> tuple:
+    """Return INSMC's constants: the nominal ones, then the gains (the layout above)."""
+    kappa1, kappa2 = vgsta_gains(g.vgsta)
+    return nominal_constants(nominal, period) + (
+        g.k1, g.k2, g.sigma1, g.sigma2, g.epsilon1, g.k3, g.epsilon_s, g.uncertainty_bound_nm,
+        g.epsilon_boundary, *g.rho_n, *g.epsilon_pn, *g.adaptation_gain, g.vgsta.kappa3,
+        kappa1, kappa2, 1.0 if g.initialization == "paper" else 0.0,
+        1.0 if g.anti_windup == "conditional" else 0.0,
+    )
 
 
 class INSMCController(ModelBasedLaw):
@@ -314,76 +446,51 @@ class INSMCController(ModelBasedLaw):
         if g.anti_windup not in ("conditional", "off"):
             raise ValueError(f"anti_windup must be conditional or off, got {g.anti_windup!r}")
         self.g = g
-        self._conditional = g.anti_windup == "conditional"
         self.kappa1, self.kappa2 = vgsta_gains(g.vgsta)
         super().__init__(nominal, gains, period)
+        self._c = insmc_constants(nominal, g, period)
         self.reset()
 
     def reset(self, meas=None, ref=None, t=None, held_torque=None) -> None:
         """Clear the integral states; z(0) is set at the first step after (D13, eq. 8)."""
         super().reset(meas, ref, t, held_torque)
-        self.started = False
-        self.z1 = 0.0
-        self.z2 = 0.0
-        self.w = [0.0, 0.0, 0.0, 0.0]  # integral of Y^T s2 (eq. 28)
-        self.v = 0.0  # integral of kappa2 phi2 (eq. 35)
+        self._st = [0.0] * NSTATE_INSMC
+
+    started = property(lambda self: self._st[STARTED] != 0.0, doc="z(0) was set (a step ran)")
+    z1 = property(lambda self: self._st[Z1], doc="integral state z1 (eq. 8) (rad)")
+    z2 = property(lambda self: self._st[Z2], doc="integral state z2 (eq. 10) (rad/s)")
+    w = property(lambda self: self._st[W:W + 4], doc="the integrals of Y^T s2 (eq. 28), a copy")
+
+    @property
+    def v(self) -> float:
+        """Return the super-twisting integral of kappa2 phi2 (eq. 35) (rad/s^2)."""
+        return self._st[V]
+
+    @v.setter
+    def v(self, value: float) -> None:
+        self._st[V] = float(value)
+
+    KERNEL = "insmc"
 
     def step(self, meas: ModuleMeasurement, ref: JointReference, t: float) -> float:
-        check_finite(meas, ref, t)
-        g, nom, h = self.g, self.nominal, self.h
-        gamma = nom.gear_ratio
-        binv = nom.rotor_inertia * gamma  # 1/b
-        theta, dtheta, fhat, tau_hat = self._nominal_terms(meas, t)
-        # surfaces, eq. (7)-(18)
-        e1 = theta - ref.position
-        de1 = dtheta - ref.velocity
-        if not self.started:  # the first step after a reset (D13)
-            self.z1, self.z2 = initial_integral_states(g, e1, dtheta)
-            self.started = True
-        s1 = e1 + self.z1
-        th = math.tanh(g.epsilon1 * s1)
-        sech2 = 1.0 - th * th
-        yr2 = -g.k1 * e1 - g.sigma1 * th
-        e2 = dtheta - yr2
-        s2 = e2 + self.z2
-        # u0: friction compensation, eq. (24)-(28)
-        fr = nom.friction
-        Y = friction_regressor(dtheta, fr.f_s, fr.f_tau)
-        u01 = -g.uncertainty_bound_nm * sat(s2 / g.epsilon_boundary)
-        yu = 0.0
-        for n in range(4):
-            u02 = -g.adaptation_gain[n] * self.w[n]
-            u03 = -g.rho_n[n] * sat(Y[n] * s2 / g.epsilon_pn[n])
-            yu += Y[n] * (u02 + u03)
-        u0 = fhat + u01 + yu
-        # u1: harmonic-drive torque and surface terms, eq. (29) corrected
-        drive = (g.sigma1 - g.sigma2) * g.epsilon1 * sech2 * (g.sigma1 * th + ref.velocity)
-        reach = g.k3 * sat(s2 / g.epsilon_s)
-        u1 = tau_hat / gamma + binv * (-(g.k1 - g.k2) * de1 + drive - reach)
-        # u2: variable-gain super twisting, eq. (33)-(36)
-        phi1, phi2 = vgsta_phi(s2, g.vgsta.kappa3)
-        u2 = -binv * (self.kappa1 * phi1 + self.v)
-        u_raw = u0 + u1 + u2
-        u = self._limit(u_raw, t)
-        self._term_values = (
-            e1, de1, s1, s2, e2, self.z1, self.z2, u0, u1, u2, u01, yu, fhat, tau_hat, reach,
-            self.kappa1 * phi1, self.v, u_raw,
-        )
-        # integrators, forward Euler over one control period
-        self.z1 += h * (-e2 + g.k1 * e1)
-        self.z2 += h * (
-            -g.k2 * de1 + g.sigma2 * g.epsilon1 * sech2 * (g.sigma1 * th + ref.velocity)
-        )
-        # anti-windup, conditional integration: while clipped, an increment is held if it would
-        # drive the command further into the limit
-        free = not (self.saturated and self._conditional)
-        if free or s2 * u_raw >= 0.0:  # w's increment moves u by -Gamma Y^2 s2 h: toward 0
-            for n in range(4):
-                self.w[n] += h * Y[n] * s2
-        if free or phi2 * u_raw >= 0.0:  # v's moves u by -(1/b) kappa2 phi2 h
-            self.v += h * self.kappa2 * phi2
-        self.last_u = u
-        return u
+        return self._kernel_step(insmc_law, meas, ref, t)
+
+
+def smc_law(st, c, q, theta_m, dtheta_m, y_r, dy_r, d2y_r, last_u) -> tuple:
+    """
+    Return SMC's step: (u_raw (N m), out, the terms of TERM_NAMES); ``st`` is not used.
+
+    ``s = de + lambda e``, ``u = f_hat + tau_fc_hat/gamma + (1/b)(d2y_r - lambda de) - K sgn(s)``
+    (derivation note); ``c``: the constants (nominal, then lambda and K). Plain floats, as
+    :func:`insmc_law`.
+    """
+    theta, dtheta, fhat, tau_hat, out = nominal_terms(c, theta_m, dtheta_m, q, last_u)
+    lam = c[NNOM]
+    e = theta - y_r
+    de = dtheta - dy_r
+    s = de + lam * e
+    u_raw = fhat + tau_hat / c[GAMMA] + c[BINV] * (d2y_r - lam * de) - c[NNOM + 1] * sgn(s)
+    return u_raw, out, (e, de, s, fhat, tau_hat, u_raw)
 
 
 class SMCController(ModelBasedLaw):
@@ -410,21 +517,10 @@ class SMCController(ModelBasedLaw):
         else:
             self.g = SMCGains.from_params(gains)
         super().__init__(nominal, gains, period)
+        self._c = nominal_constants(nominal, period) + (self.g.lam, self.g.gain_nm)
         self.reset()
 
+    KERNEL = "smc"
+
     def step(self, meas: ModuleMeasurement, ref: JointReference, t: float) -> float:
-        check_finite(meas, ref, t)
-        nom, g = self.nominal, self.g
-        gamma = nom.gear_ratio
-        binv = nom.rotor_inertia * gamma
-        theta, dtheta, fhat, tau_hat = self._nominal_terms(meas, t)
-        e = theta - ref.position
-        de = dtheta - ref.velocity
-        s = de + g.lam * e
-        u_raw = (
-            fhat + tau_hat / gamma + binv * (ref.acceleration - g.lam * de) - g.gain_nm * sgn(s)
-        )
-        u = self._limit(u_raw, t)
-        self._term_values = (e, de, s, fhat, tau_hat, u_raw)
-        self.last_u = u
-        return u
+        return self._kernel_step(smc_law, meas, ref, t)

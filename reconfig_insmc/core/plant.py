@@ -12,15 +12,16 @@ angles q and motor angles theta_m interleaved). Generalized forces (docs/model.m
 * the holonomic constraint ``phi(p, t) = n . p_ee - d(t) = 0`` through its multiplier lambda (N),
   with Baumgarte stabilisation ``phi'' + 2 alpha phi' + beta^2 phi = 0``.
 
-The rotor coupling of eq. (1) comes out of Pinocchio's mass matrix, since rotors are bodies on
-the previous link. Each evaluation of the dynamics is one pass of Pinocchio's ``computeAllTerms``
-(mass matrix, nonlinear effects, Jacobians, the end effector's velocity-product acceleration)
-and one call of the compiled kernel (:mod:`reconfig_insmc.core.plant_kernel`): the generalized
-forces of eqs. (2), (3) and the ripple, and the constrained forward dynamics (a Cholesky
-factorization of M and the 1 x 1 Schur complement of the constraint) on Pinocchio's data. The
-kernel is the plant's one implementation of these; Pinocchio's ``forwardDynamics`` and RNEA
-are the tests' independent oracles. Integration: classical RK4 at ``plant_step`` (finer than
-the control period).
+The rotor coupling of eq. (1) comes out of the mass matrix, since rotors are bodies on the
+previous link. A control period is one call of the compiled kernel
+(:mod:`reconfig_insmc.core.plant_kernel`), the plant's one implementation of its dynamics: at
+every evaluation the generalized forces of eqs. (2), (3) and the ripple, the rigid-body terms
+of the Pinocchio model's bodies (M by the CRBA, the nonlinear effects by the RNEA, the
+Jacobians, the end effector's velocity-product acceleration) and the constrained forward
+dynamics (a Cholesky factorization of M and the 1 x 1 Schur complement of the constraint).
+Pinocchio builds the model; its ``computeAllTerms``, ``forwardDynamics`` and RNEA are the
+tests' independent oracles. Integration: classical RK4 at ``plant_step`` (finer than the
+control period).
 """
 
 from __future__ import annotations
@@ -44,7 +45,6 @@ from reconfig_insmc.core.harmonic_drive import (
 )
 
 WORLD = pin.LOCAL_WORLD_ALIGNED
-TERMS = pin.computeAllTerms
 
 
 @dataclass
@@ -124,19 +124,23 @@ class Plant:
         self._zeros = np.zeros(self.nq)
         self.plant_steps = 0
         # the kernel's arrays: per-module constants and drive states, the RK4 work array, the
-        # factor and report array, the geometry and the addresses of Pinocchio's data
+        # factor and report array, the geometry, the bodies, the rigid-body terms (and their
+        # addresses), their scratch and the first stage's report
         self._idx, self._par, self._drv = kn.pack(self.li, self.ri, self.hd, self.fr)
         self._w = kn.work_array(self.nq)
         self._xs = self._w[kn.XS]  # views of the work array: the stage state and the
         self._gen = self._w[kn.GEN, :self.nq]  # generalized forces there
         self._lf = kn.factor_array(self.nq)
         self._geo = self._geometry()
-        self._ptr, self._views = self._data_addresses()
-        self._stages = kn.warm_up(self._idx, self._par, self._drv, self._geo, self._ptr)
-        # the addresses of the arrays above, for the stages' one argument: they are the
+        self._body = self._bodies()
+        self._terms, self._ptr = kn.terms_arrays(self.nq)  # M, nle, J, ... (the kernel's)
+        self._rb, self._rep = kn.scratch_arrays(self.nq, self.n)
+        self._period, self._terms_at = kn.warm_up(self._idx, self._par, self._drv, self._geo,
+                                                  self._body)
+        # the addresses of the arrays above, for the kernel's one argument: they are the
         # plant's for its whole life and never replaced (only written in place)
         self._ctx = kn.context(self._w, self._idx, self._par, self._drv, self._geo, self._lf,
-                               self._ptr)
+                               self._ptr, self._body, self._rb, self._rep)
 
     # ------------------------------------------------------------------ state
     def set_state(self, q_link, dq_link, theta_m, dtheta_m) -> None:
@@ -158,7 +162,7 @@ class Plant:
         dq_link = np.asarray(dq_link, dtype=float)
         qfull = np.zeros(self.nq)
         qfull[self.li] = q_link
-        g = pin.computeGeneralizedGravity(self.model, self.data, qfull)
+        g = self._rigid_body_terms(qfull, np.zeros(self.nq))[1]  # nle at rest: gravity
         theta_m, dtheta_m = np.zeros(self.n), np.zeros(self.n)
         for i in range(self.n):
             p, gam = self.hd[i], self.gamma[i]
@@ -205,41 +209,49 @@ class Plant:
                 geo[kn.SUPPORT + self.model.joints[j].idx_v] = 1.0
         return geo
 
-    def _data_addresses(self) -> tuple[np.ndarray, tuple]:
+    def _bodies(self) -> np.ndarray:
         """
-        Return the addresses of the Pinocchio data plant_kernel.acceleration reads, and views.
+        Return the model's bodies as plant_kernel.rigid_body_terms reads them (kn.NBODY columns).
 
-        eigenpy returns ``data.M`` and the others as views of the data's own memory, which
-        does not move while the data lives (the plant keeps the views, and with them the
-        data). Checked here: the layout (Eigen's, by column), and that each view follows the
-        data through a ``computeAllTerms``, so a binding that returned copies fails loudly.
+        Row 0: gravity and the end effector's parent joint; row j: joint j's parent, placement,
+        motion subspace (its velocity at a unit rate, read off Pinocchio's forward kinematics),
+        mass, centre of mass and inertia. Refused unless every joint is a revolute joint of
+        one coordinate, numbered parents first.
         """
-        data, nq = self.data, self.nq
-        par = self.model.frames[self.arm.ee_frame].parentJoint
+        model, nq = self.model, self.nq
+        if model.njoints != nq + 1:
+            raise RuntimeError("the compiled plant needs one coordinate a joint")
+        body = np.zeros((nq + 1, kn.NBODY))
+        body[0, kn.G0:kn.G0 + 3] = model.gravity.linear
+        body[0, kn.EEJ] = model.frames[self.arm.ee_frame].parentJoint
+        data = model.createData()
+        for j in range(1, nq + 1):
+            parent = model.parents[j]
+            if model.joints[j].idx_q != j - 1 or parent >= j:
+                raise RuntimeError("the compiled plant needs the joints numbered parents first")
+            v = np.zeros(nq)
+            v[j - 1] = 1.0
+            pin.forwardKinematics(model, data, np.zeros(nq), v)
+            sub = data.v[j].vector
+            if np.abs(sub[:3]).max() > 1e-14 or abs(np.linalg.norm(sub[3:]) - 1.0) > 1e-12:
+                raise RuntimeError("the compiled plant needs revolute joints")
+            place, inertia = model.jointPlacements[j], model.inertias[j]
+            body[j, kn.BP] = parent
+            body[j, kn.BR:kn.BR + 9] = place.rotation.ravel()
+            body[j, kn.BT:kn.BT + 3] = place.translation
+            body[j, kn.BS:kn.BS + 6] = (0.0, 0.0, 0.0, *sub[3:])
+            body[j, kn.BM] = inertia.mass
+            body[j, kn.BC:kn.BC + 3] = inertia.lever
+            body[j, kn.BI:kn.BI + 9] = inertia.inertia.ravel()
+        return body
 
-        def views():
-            return (
-                data.M, data.nle, data.J, data.oMi[par].rotation, data.oMi[par].translation,
-                data.v[par].vector, data.a[par].vector,
-            )
-
-        kept = views()
-        shapes = ((nq, nq), (nq,), (6, nq), (3, 3), (3,), (6,), (6,))
-        for view, shape in zip(kept, shapes):
-            if (view.dtype != np.float64 or view.shape != shape or view.flags.owndata
-                    or not view.flags.f_contiguous):
-                raise RuntimeError(
-                    "this Pinocchio does not expose its data as views by column "
-                    f"({view.shape}, {view.dtype})"
-                )
-        rng = np.random.default_rng(0)
-        pin.computeAllTerms(self.model, data, rng.uniform(-1, 1, nq), rng.uniform(-1, 1, nq))
-        if not all(np.array_equal(a, b) for a, b in zip(kept, views())):
-            raise RuntimeError(
-                "this Pinocchio returns copies of its data, not views"
-            )
-        pin.computeAllTerms(self.model, data, np.zeros(nq), np.zeros(nq))
-        return np.array([v.ctypes.data for v in kept], dtype=np.int64), kept
+    def _rigid_body_terms(self, q: np.ndarray, v: np.ndarray) -> tuple:
+        """M, nle, the world Jacobian (6 x nq) at (q, v) by the kernel (copies; tests, set-up)."""
+        nq = self.nq
+        self._xs[:nq], self._xs[nq:] = q, v
+        self._terms_at(self._ctx)
+        m, nle, jt = self._terms[:3]
+        return m.T.copy(), nle.copy(), jt.T.copy()
 
     def __reduce__(self):
         """Refuse to be pickled or copied: the kernel holds addresses of its data."""
@@ -272,9 +284,9 @@ class Plant:
         Accelerations at time t (s), state (q, v) and motor torques; the constraint's quantities.
 
         Returns (a (rad/s^2), lambda (N), tau_fc list (N m), p_ee (m), phi (m), phi' (m/s));
-        without the constraint lambda = 0 and the last three are None. One
-        ``computeAllTerms`` gives M, the nonlinear effects, the frame Jacobian and the
-        velocity-product acceleration n . (Jdot v) of the end effector;
+        without the constraint lambda = 0 and the last three are None.
+        :func:`plant_kernel.rigid_body_terms` gives M, the nonlinear effects, the frame Jacobian
+        and the velocity-product acceleration n . (Jdot v) of the end effector;
         :func:`plant_kernel.acceleration` then solves, with one Cholesky factorization of M,
 
             [M  -Jn^T] [a     ]   [Q - nle                                   ]
@@ -284,7 +296,7 @@ class Plant:
         """
         nq = self.nq
         self._forces(q, v, tau_motor)
-        TERMS(self.model, self.data, self._xs[:nq], self._xs[nq:])
+        self._terms_at(self._ctx)
         kn.acceleration(self._w, self._geo, self._ptr, t, self._lf)
         return (self._w[kn.ACC, :nq].copy(), *self._report(self._taus()))
 
@@ -378,42 +390,23 @@ class Plant:
         """
         Classical RK4 at the plant step from t0 to t1 (s) with the motor torques ``tau`` held.
 
-        Per evaluation one ``computeAllTerms`` and one kernel call: plant_kernel's
-        :func:`next_stage` takes the accelerations of one stage from Pinocchio's data
-        (:func:`acceleration`) and forms the next stage and its forces. Returns the first
+        One kernel call (plant_kernel.period_at): every evaluation of the period is the
+        rigid-body terms, the constrained solve and the next stage's forces. Returns the first
         stage's (lambda, tau_fc, p_ee, phi, phi') (state and command of t0).
         """
         n = self.substeps
         h = (t1 - t0) / n
-        hh = 0.5 * h
-        h6 = h / 6.0
-        w, nq, model, data = self._w, self.nq, self.model, self.data
-        # plant_kernel.entry of first_stage_at, next_stage_at, last_stage_at: one argument,
-        # the context of the plant's arrays, instead of seven arrays a call
-        (stage, next_stage, last_stage), terms = self._stages, TERMS
-        ctx, drv = self._ctx, self._drv
-        q, v = self._xs[:nq], self._xs[nq:]  # views of the work array
         self._load(self.x, tau)
-        first = None
-        for j in range(n):
-            t = t0 + j * h
-            self.t = t
-            code, dth = stage(ctx)
-            if code:
-                self._overload(code, dth)
-            if first is None:
-                taus = drv[:, 0].tolist()
-            for s, c, ts in ((1, hh, t), (2, hh, t + hh), (3, h, t + hh)):  # solve s - 1 at ts
-                terms(model, data, q, v)
-                code, dth = next_stage(ctx, s, c, ts)
-                if first is None:  # the first evaluation's report, solved in that call
-                    first = self._report(taus)
-                if code:
-                    self._overload(code, dth)
-            terms(model, data, q, v)
-            last_stage(ctx, h6, t + h)
-            self.plant_steps += 1
-        self._accept(w[kn.X].copy(), t1)
+        code, dth, done = self._period(self._ctx, t0, h, n)
+        self.plant_steps += done
+        if code:
+            self.t = t0 + done * h
+            self._overload(code, dth)
+        rep = self._rep.tolist()
+        taus = rep[kn.PEE + 3:]
+        first = (0.0, taus, None, None, None) if not self.constrained else (
+            rep[kn.LAM], taus, rep[kn.PEE:kn.PEE + 3], rep[kn.PHI], rep[kn.DPHI])
+        self._accept(self._w[kn.X].copy(), t1)
         return first
 
     def _accept(self, x: np.ndarray, t1: float) -> None:

@@ -1,5 +1,5 @@
 """
-The plant's compiled parts (numba): eqs. (2) and (3), the RK4 bookkeeping, the constrained solve.
+The plant's compiled parts (numba): eqs. (2), (3), the rigid-body terms, the solve, RK4.
 
 This is the plant's one implementation of its dynamics; there is no second, plain-Python copy.
 The laws are compiled from their one spelling in the modules that state them:
@@ -9,16 +9,15 @@ The laws are compiled from their one spelling in the modules that state them:
 :func:`~reconfig_insmc.core.harmonic_drive.ripple_law` (the kinematic error of eq. 5) and
 :func:`~reconfig_insmc.core.config.ramped_sine` (the wall's motion); the controllers and the
 Python helpers call the same functions uncompiled. Here they are combined into the generalized
-forces (:func:`forces`) and the constrained forward dynamics (:func:`acceleration`), which the
-tests hold against Pinocchio's ``forwardDynamics`` and RNEA as independent oracles.
+forces (:func:`forces`), the rigid-body terms (:func:`rigid_body_terms`: M by the CRBA, the
+nonlinear effects by the RNEA, the joints' Jacobians, the end effector's parent joint) and the
+constrained forward dynamics (:func:`acceleration`), which the tests hold against Pinocchio's
+``computeAllTerms`` and ``forwardDynamics`` as independent oracles.
 
-One call per evaluation of the dynamics: :func:`stage` forms the RK4 stage state from the
-previous stage's derivative and computes the generalized forces of the drives, friction and
-motors at it; :func:`finish` combines the four stages. Pinocchio's one call stays in Python
-between them. After the plant's one ``computeAllTerms`` of the stage state,
-:func:`acceleration` reads Pinocchio's data by address and solves for the accelerations and
-lambda, so an evaluation is one Pinocchio call and one compiled call. Every sum here is a plain
-loop in a fixed order: no BLAS or LAPACK, whose kernels change with the processor.
+A control period is one call, :func:`period_at`: each RK4 stage forms its state from the
+previous stage's derivative and computes the forces there (:func:`stage`), the rigid-body terms
+and the solve; :func:`finish` combines the four stages. Every sum here is a plain loop in a
+fixed order: no BLAS or LAPACK, whose kernels change with the processor.
 
 Layout of the arrays (one row per module):
 
@@ -35,19 +34,20 @@ Layout of the arrays (one row per module):
 * ``lf`` (:func:`factor_array`): M's Cholesky factor, and in its last row lambda, phi, phi'
   and p_ee;
 * ``geo`` (``Plant._geometry``): the end effector's offset, the wall normal, alpha, beta^2,
-  the constraint flag and the end effector's support; ``ptr``: the addresses of Pinocchio's
-  data (``Plant._data_addresses``).
+  the constraint flag and the end effector's support; ``ptr``: the addresses of the seven
+  arrays of the rigid-body terms (:func:`terms_arrays`), laid out as Pinocchio's data;
+* ``body`` (``Plant._bodies``, :data:`NBODY` columns) the model's joints and bodies, ``rb``
+  the terms' scratch (:data:`NRB` columns), ``rep`` the first stage's report.
 
 Few arrays per call: numba unboxes each array argument of a call from Python, 0.07-0.13 us
-apiece, and the plant makes 10 calls a period. Pinocchio's seven arrays are read by address
-instead of passed as views, and so are the plant's own: the plant steps with
-:func:`first_stage_at`, :func:`next_stage_at` and :func:`last_stage_at`, whose one array
-argument is the :func:`context` of all of them.
+apiece. The plant's arrays are read by address: the plant steps with :func:`period_at`, whose
+one array argument is the :func:`context` of all of them.
 
 Numba caches compiled code on disk, but it checks only the file of each function it compiles,
 not the files of the functions inlined into it. So the cache lives in a directory named by a
-digest of the source of every function compiled here (:func:`cache_directory`): a change to
-any of the laws, wherever it is written, compiles anew.
+digest of this file, of :mod:`loop_kernel`'s and of the source of every function either
+compiles, the controllers' step functions included (:func:`cache_directory`): a change to any
+of the laws, wherever it is written, compiles anew.
 
 Why one file of this length: numba compiles what one module defines together, and the
 compiled cache is keyed by this file's digest; the stages share one work-array layout.
@@ -68,7 +68,7 @@ from numba import carray, typeof, types
 from numba.extending import intrinsic, register_jitable
 import numpy as np
 
-from reconfig_insmc.core import config as _config, friction as _friction_mod
+from reconfig_insmc.core import config as _config, controllers as _ctl, friction as _friction_mod
 from reconfig_insmc.core import harmonic_drive as _hd
 from reconfig_insmc.core import linalg as _linalg
 
@@ -76,18 +76,29 @@ from reconfig_insmc.core import linalg as _linalg
 _CALLEES = (_hd.offset_law, _hd.torsion_law)
 _LAWS = (_friction_mod.friction_law, _hd.drive_root, _hd.ripple_law, _config.ramped_sine,
          _linalg.combine, _linalg.lu_factor, _linalg.lu_solve, _linalg.lu_det)
+#: what the laws' step functions call, registered by :mod:`loop_kernel`, which compiles them
+LAW_CALLEES = (_friction_mod.sgn, _friction_mod.friction_law, _friction_mod.nominal_friction,
+               _friction_mod.friction_regressor, _hd.torque_law, _ctl.sat, _ctl.vgsta_phi,
+               _ctl.initial_integral_states, _ctl.nominal_terms)
+#: the laws' step functions (:mod:`loop_kernel`)
+LAW_STEPS = (_ctl.smc_law, _ctl.insmc_law)
+#: the files whose compiled functions share the cache: this one and the loop's kernel
+_FILES = (Path(__file__), Path(__file__).with_name("loop_kernel.py"))
 
 
 def cache_directory() -> Path:
     """
     Return the directory of the compiled code: named by a digest of every compiled source.
 
-    The digest covers this module's file and the source of each law it compiles, so an edit
-    of eq. (2) or (3) in its own module gives a new directory, never a stale cache. Beside this
+    The digest covers this module's file, :mod:`loop_kernel`'s and the source of each law
+    either compiles, so an edit of eq. (2), eq. (3) or a controller's step in its own module
+    gives a new directory, never a stale cache. Beside this
     file when it is writable (``__pycache__``), else in the user's cache directory.
     """
-    h = hashlib.sha256(Path(__file__).read_bytes())
-    for fn in _CALLEES + _LAWS:
+    h = hashlib.sha256()
+    for path in _FILES:
+        h.update(path.read_bytes())
+    for fn in _CALLEES + _LAWS + LAW_CALLEES + LAW_STEPS:
         h.update(inspect.getsource(fn).encode())
     name = f"numba-{h.hexdigest()[:16]}"
     local = Path(__file__).resolve().parent / "__pycache__"
@@ -239,7 +250,7 @@ def _pointer_at(item):
     return intrinsic(at)
 
 
-_at = _pointer_at(types.float64)  # Pinocchio's data (Plant._data_addresses), the plant's arrays
+_at = _pointer_at(types.float64)  # the plant's arrays (its context)
 _at_int = _pointer_at(types.int64)  # the plant's idx
 
 
@@ -261,13 +272,13 @@ def _cholesky_solve(lf, nq, x):
 @njit(error_model="numpy")
 def acceleration(w, geo, ptr, t, lf):
     """
-    Solve the constrained forward dynamics at ``w[XS]``, after a computeAllTerms there.
+    Solve the constrained forward dynamics at ``w[XS]``, after :func:`rigid_body_terms` there.
 
-    ``ptr`` holds the addresses of Pinocchio's data (:func:`pinocchio_views`): M, the
-    nonlinear effects, the joints' Jacobians (world frame), the rotation and the translation of
-    the end effector's parent joint, that joint's spatial velocity and velocity-product
-    acceleration (local frame); Eigen stores the matrices by column, so they are read here as
-    their transposes. ``geo`` holds the end effector's offset in that joint's frame (m), the
+    ``ptr`` holds the addresses of the terms (:func:`terms_arrays`): M, the nonlinear effects,
+    the joints' Jacobians (world frame), the rotation and the translation of the end
+    effector's parent joint, that joint's spatial velocity and velocity-product acceleration
+    (local frame); laid out as Pinocchio's (Eigen's, by column), so the matrices are read here
+    as their transposes. ``geo`` holds the end effector's offset in that joint's frame (m), the
     wall normal, alpha (1/s), beta^2 (1/s^2), the constraint flag, the wall's motion and the
     mask of the Jacobian's columns that move the end effector (its support); ``t`` is the
     stage's time (s), at which the wall (``PlaneConstraint.wall``) is d, d', d''. Solves, with
@@ -356,6 +367,182 @@ def acceleration(w, geo, ptr, t, lf):
     rep[PEE], rep[PEE + 1], rep[PEE + 2] = p0, p1, p2
 
 
+# the body array (Plant._bodies): row 0 the gravity (m/s^2) and the end effector's parent
+# joint; row j (joint j of the model, coordinate j - 1) its parent joint, the rotation and
+# translation of its placement in the parent's frame, its motion subspace (linear, angular;
+# revolute: the unit axis), its mass (kg), centre of mass (m) and inertia about it (kg m^2),
+# both in the joint's frame
+BP, BR, BT, BS, BM, BC, BI = 0, 1, 10, 13, 19, 20, 23
+NBODY = 32
+G0, EEJ = 0, 3  # row 0: gravity, the end effector's parent joint
+# the scratch array of one evaluation, a row a joint (row 0 the world): world rotation and
+# origin, motion subspace S (at the world's origin), velocity, velocity-product acceleration
+# with gravity, force, and the composite inertia (mass, first moment, inertia about the origin)
+RR, RP, RS, RV, RA, RF, RM, RH, RO = 0, 9, 12, 18, 24, 30, 36, 37, 40
+NRB = 49
+
+
+@njit
+def _cross_add(out, o, a0, a1, a2, b0, b1, b2):
+    """out[o:o + 3] += a x b."""
+    out[o] += a1 * b2 - a2 * b1
+    out[o + 1] += a2 * b0 - a0 * b2
+    out[o + 2] += a0 * b1 - a1 * b0
+
+
+@njit
+def _inertia_times(r, v, o, f):
+    """
+    Write f[0:6] = I v, the spatial inertia of row ``r`` times the motion v[o:o + 6].
+
+    The inertia: mass, first moment h, inertia about the world's origin I_o; the motion:
+    linear at the origin, angular. Linear m v0 + w x h, angular I_o w + h x v0.
+    """
+    m = r[RM]
+    h0, h1, h2 = r[RH], r[RH + 1], r[RH + 2]
+    v0, v1, v2, w0, w1, w2 = v[o], v[o + 1], v[o + 2], v[o + 3], v[o + 4], v[o + 5]
+    f[0] = m * v0 + (w1 * h2 - w2 * h1)
+    f[1] = m * v1 + (w2 * h0 - w0 * h2)
+    f[2] = m * v2 + (w0 * h1 - w1 * h0)
+    for k in range(3):
+        f[3 + k] = r[RO + 3 * k] * w0 + r[RO + 3 * k + 1] * w1 + r[RO + 3 * k + 2] * w2
+    _cross_add(f, 3, h0, h1, h2, v0, v1, v2)
+
+
+@njit
+def _dot6(a, i, b, j):
+    """a[i:i + 6] . b[j:j + 6]."""
+    s = 0.0
+    for k in range(6):
+        s += a[i + k] * b[j + k]
+    return s
+
+
+@njit(error_model="numpy")
+def rigid_body_terms(xs, nq, body, rb, mt, nle, jt, rt, op, vl, al):
+    """
+    Compute the rigid-body terms at the state ``xs`` = (q, v): what ``computeAllTerms`` gives.
+
+    Into the arrays :func:`acceleration` reads (laid out as Pinocchio's, by column): the joint
+    space inertia M (kg m^2, both triangles; the CRBA), the nonlinear effects C(q, v) v + g
+    (N m; the RNEA at zero acceleration), the joints' Jacobian in the world frame (at its
+    origin), the rotation and origin of the end effector's parent joint, and that joint's
+    spatial velocity and velocity-product acceleration (without gravity) in its own frame.
+
+    Every quantity is formed in the world frame, where the composite inertias add and the
+    motions of a chain add: V_j = V_parent + S_j dq_j, A_j = A_parent + V_j x S_j dq_j (A_0 =
+    -g), f_j = I_j A_j + V_j x* I_j V_j; nle_j = S_j . (sum of f over j's subtree) and M_ij =
+    S_i . (I^c_j S_j) for i an ancestor of j. Joints are ordered parents first (``Plant``'s
+    model). Pinocchio's ``computeAllTerms`` is the tests' oracle.
+    """
+    r0 = rb[0]
+    for k in range(NRB):
+        r0[k] = 0.0
+    r0[RR] = r0[RR + 4] = r0[RR + 8] = 1.0
+    for k in range(3):
+        r0[RA + k] = -body[0, G0 + k]
+    for j in range(1, nq + 1):  # forward: placements, motions, each body's force
+        b, r = body[j], rb[j]
+        pr = rb[int(b[BP])]
+        a0, a1, a2 = b[BS + 3], b[BS + 4], b[BS + 5]
+        qj, dqj = xs[j - 1], xs[nq + j - 1]
+        c, s = math.cos(qj), math.sin(qj)
+        oc = 1.0 - c
+        # the joint's rotation exp(q [a]x) (Rodrigues), the placement's before it
+        rq = (
+            c + oc * a0 * a0, oc * a0 * a1 - s * a2, oc * a0 * a2 + s * a1,
+            oc * a1 * a0 + s * a2, c + oc * a1 * a1, oc * a1 * a2 - s * a0,
+            oc * a2 * a0 - s * a1, oc * a2 * a1 + s * a0, c + oc * a2 * a2,
+        )
+        for m in range(3):  # row m of R_parent R_placement, then of it times the joint's
+            e0, e1, e2 = pr[RR + 3 * m], pr[RR + 3 * m + 1], pr[RR + 3 * m + 2]
+            p0 = e0 * b[BR] + e1 * b[BR + 3] + e2 * b[BR + 6]
+            p1 = e0 * b[BR + 1] + e1 * b[BR + 4] + e2 * b[BR + 7]
+            p2 = e0 * b[BR + 2] + e1 * b[BR + 5] + e2 * b[BR + 8]
+            for n in range(3):
+                r[RR + 3 * m + n] = p0 * rq[n] + p1 * rq[3 + n] + p2 * rq[6 + n]
+            r[RP + m] = pr[RP + m] + (e0 * b[BT] + e1 * b[BT + 1] + e2 * b[BT + 2])
+        # S_j at the world's origin: angular R a, linear p x (R a)
+        for m in range(3):
+            r[RS + 3 + m] = r[RR + 3 * m] * a0 + r[RR + 3 * m + 1] * a1 + r[RR + 3 * m + 2] * a2
+            r[RS + m] = 0.0
+        _cross_add(r, RS, r[RP], r[RP + 1], r[RP + 2], r[RS + 3], r[RS + 4], r[RS + 5])
+        for k in range(6):
+            r[RV + k] = pr[RV + k] + r[RS + k] * dqj
+            r[RA + k] = pr[RA + k]
+        # A += V x (S dq): linear w x s_lin + v x s_ang, angular w x s_ang
+        w0, w1, w2 = r[RV + 3], r[RV + 4], r[RV + 5]
+        s0, s1, s2 = r[RS] * dqj, r[RS + 1] * dqj, r[RS + 2] * dqj
+        t0, t1, t2 = r[RS + 3] * dqj, r[RS + 4] * dqj, r[RS + 5] * dqj
+        _cross_add(r, RA, w0, w1, w2, s0, s1, s2)
+        _cross_add(r, RA, r[RV], r[RV + 1], r[RV + 2], t0, t1, t2)
+        _cross_add(r, RA + 3, w0, w1, w2, t0, t1, t2)
+        # the body's inertia at the world's origin: m, h = m c, I_o = R I_c R^T + m (c.c - c c^T)
+        m_ = b[BM]
+        cw0 = r[RP] + r[RR] * b[BC] + r[RR + 1] * b[BC + 1] + r[RR + 2] * b[BC + 2]
+        cw1 = r[RP + 1] + r[RR + 3] * b[BC] + r[RR + 4] * b[BC + 1] + r[RR + 5] * b[BC + 2]
+        cw2 = r[RP + 2] + r[RR + 6] * b[BC] + r[RR + 7] * b[BC + 1] + r[RR + 8] * b[BC + 2]
+        r[RM], r[RH], r[RH + 1], r[RH + 2] = m_, m_ * cw0, m_ * cw1, m_ * cw2
+        cw = (cw0, cw1, cw2)
+        cc = cw0 * cw0 + cw1 * cw1 + cw2 * cw2
+        for m in range(3):
+            for n in range(3):
+                ri = 0.0
+                for k in range(3):
+                    rk = (r[RR + 3 * m] * b[BI + k] + r[RR + 3 * m + 1] * b[BI + 3 + k]
+                          + r[RR + 3 * m + 2] * b[BI + 6 + k])
+                    ri += rk * r[RR + 3 * n + k]
+                r[RO + 3 * m + n] = ri + m_ * ((cc if m == n else 0.0) - cw[m] * cw[n])
+        # f = I A + V x* (I V): with (L, H) = I V, V x* (L, H) = (w x L, w x H + v x L)
+        f = r[RF:RF + 6]
+        _inertia_times(r, r, RV, f)
+        l0, l1, l2, g0, g1, g2 = f[0], f[1], f[2], f[3], f[4], f[5]
+        _inertia_times(r, r, RA, f)
+        _cross_add(f, 0, w0, w1, w2, l0, l1, l2)
+        _cross_add(f, 3, w0, w1, w2, g0, g1, g2)
+        _cross_add(f, 3, r[RV], r[RV + 1], r[RV + 2], l0, l1, l2)
+    fc = rb[0, RF:RF + 6]  # scratch: I^c_j S_j (row 0's force is not used)
+    for j in range(nq, 0, -1):  # backward: the subtree's force and inertia, M's column j
+        r = rb[j]
+        pj = int(body[j, BP])
+        nle[j - 1] = _dot6(r, RS, r, RF)
+        _inertia_times(r, r, RS, fc)
+        mt[j - 1, j - 1] = _dot6(r, RS, fc, 0)
+        i = pj
+        while i > 0:
+            mt[j - 1, i - 1] = mt[i - 1, j - 1] = _dot6(rb[i], RS, fc, 0)
+            i = int(body[i, BP])
+        for k in range(6):
+            jt[j - 1, k] = r[RS + k]
+        if pj > 0:
+            pr = rb[pj]
+            for k in range(6):
+                pr[RF + k] += r[RF + k]
+            for k in range(RM, NRB):
+                pr[k] += r[k]
+    # the end effector's parent joint e: its rotation (by column) and origin; V and A there,
+    # in its frame: w_l = R^T w, v_l = R^T (v0 + w x p), likewise A without gravity
+    r = rb[int(body[0, EEJ])]
+    for m in range(3):
+        for n in range(3):
+            rt[n, m] = r[RR + 3 * m + n]
+        op[m] = r[RP + m]
+    _to_local(r, RV, 0.0, body, vl)
+    _to_local(r, RA, 1.0, body, al)
+
+
+@njit
+def _to_local(r, o, grav, body, out):
+    """Write into out the motion r[o:o + 6] (+ grav times gravity's) in row r's joint frame."""
+    w0, w1, w2 = r[o + 3], r[o + 4], r[o + 5]
+    u0 = r[o] + grav * body[0, G0] + (w1 * r[RP + 2] - w2 * r[RP + 1])
+    u1 = r[o + 1] + grav * body[0, G0 + 1] + (w2 * r[RP] - w0 * r[RP + 2])
+    u2 = r[o + 2] + grav * body[0, G0 + 2] + (w0 * r[RP + 1] - w1 * r[RP])
+    for n in range(3):
+        out[n] = r[RR + n] * u0 + r[RR + 3 + n] * u1 + r[RR + 6 + n] * u2
+        out[3 + n] = r[RR + n] * w0 + r[RR + 3 + n] * w1 + r[RR + 6 + n] * w2
+
+
 @njit
 def next_stage(w, s, c, idx, par, drv, geo, ptr, t, lf):
     """:func:`acceleration` of stage s - 1 (at time t), then :func:`stage` s: one call each."""
@@ -370,10 +557,11 @@ def last_stage(w, h6, geo, ptr, t, lf):
     finish(w, w[ACC], w.shape[1] // 2, h6)
 
 
-# the context array (:func:`context`): the addresses of Pinocchio's seven arrays (as ``ptr``),
-# then those of the plant's own arrays, then nq and n
-CTX_W, CTX_IDX, CTX_PAR, CTX_DRV, CTX_GEO, CTX_LF, CTX_NQ, CTX_N = range(7, 15)
-CTX_SIZE = 15
+# the context array (:func:`context`): the addresses of the seven arrays of the rigid-body
+# terms (as ``ptr``), then those of the plant's own arrays, then nq and n
+CTX_W, CTX_IDX, CTX_PAR, CTX_DRV, CTX_GEO, CTX_LF, CTX_BODY, CTX_RB, CTX_REP = range(7, 16)
+CTX_NQ, CTX_N = 16, 17
+CTX_SIZE = 18
 
 
 @njit
@@ -390,35 +578,66 @@ def _plant_arrays(ctx):
 
 
 @njit
-def first_stage_at(ctx):
-    """:func:`stage` 0 of the plant of ``ctx``: the forces at the step's start state."""
-    w, idx, par, drv, geo, lf = _plant_arrays(ctx)
-    return stage(w, 0, 0.0, w[ACC], w.shape[1] // 2, idx, par, drv)
+def terms_at(ctx):
+    """:func:`rigid_body_terms` of the plant of ``ctx`` at its stage state ``w[XS]``."""
+    nq = ctx[CTX_NQ]
+    w = carray(_at(ctx[CTX_W]), (WORK_ROWS, 2 * nq))
+    body = carray(_at(ctx[CTX_BODY]), (nq + 1, NBODY))
+    rb = carray(_at(ctx[CTX_RB]), (nq + 1, NRB))
+    rigid_body_terms(
+        w[XS], nq, body, rb, carray(_at(ctx[0]), (nq, nq)), carray(_at(ctx[1]), (nq,)),
+        carray(_at(ctx[2]), (nq, 6)), carray(_at(ctx[3]), (3, 3)), carray(_at(ctx[4]), (3,)),
+        carray(_at(ctx[5]), (6,)), carray(_at(ctx[6]), (6,)),
+    )
 
 
 @njit
-def next_stage_at(ctx, s, c, t):
-    """:func:`next_stage` of the plant of ``ctx``."""
-    w, idx, par, drv, geo, lf = _plant_arrays(ctx)
-    return next_stage(w, s, c, idx, par, drv, geo, ctx, t, lf)
-
-
-@njit
-def last_stage_at(ctx, h6, t):
-    """:func:`last_stage` of the plant of ``ctx``."""
-    w, idx, par, drv, geo, lf = _plant_arrays(ctx)
-    last_stage(w, h6, geo, ctx, t, lf)
-
-
-def context(w, idx, par, drv, geo, lf, ptr) -> np.ndarray:
+def period_at(ctx, t0, h, steps):
     """
-    Return the context array of a plant's arrays: one argument for the ``*_at`` functions.
+    RK4 over one control period, ``steps`` steps of h (s) from t0 (s), the torques held.
+
+    Each of the four evaluations of a step is :func:`rigid_body_terms`, then
+    :func:`acceleration` and the next stage's forces (:func:`stage`). The first evaluation's
+    report (lambda, phi, phi', p_ee, then each drive's tau_fc: the state and command of t0)
+    goes into the context's report array. Returns (0, 0.0, steps), or, on an overload,
+    (1 + the module, its torsion (rad), the step it happened in).
+    """
+    w, idx, par, drv, geo, lf = _plant_arrays(ctx)
+    nq, n = ctx[CTX_NQ], ctx[CTX_N]
+    rep = carray(_at(ctx[CTX_REP]), (PEE + 3 + n,))
+    hh = 0.5 * h
+    h6 = h / 6.0
+    for j in range(steps):
+        t = t0 + j * h
+        code, dth = stage(w, 0, 0.0, w[ACC], nq, idx, par, drv)
+        if code:
+            return code, dth, j
+        if j == 0:
+            for i in range(n):
+                rep[PEE + 3 + i] = drv[i, 0]
+        for s in range(1, 4):  # the solve of stage s - 1, at ts, then stage s's forces
+            terms_at(ctx)
+            code, dth = next_stage(w, s, h if s == 3 else hh, idx, par, drv, geo, ctx,
+                                   t if s == 1 else t + hh, lf)
+            if j == 0 and s == 1:
+                for k in range(PEE + 3):
+                    rep[k] = lf[nq, k]
+            if code:
+                return code, dth, j
+        terms_at(ctx)
+        last_stage(w, h6, geo, ctx, t + h, lf)
+    return 0, 0.0, steps
+
+
+def context(w, idx, par, drv, geo, lf, ptr, body, rb, rep) -> np.ndarray:
+    """
+    Return the context array of a plant's arrays: the one argument of the ``*_at`` functions.
 
     numba unboxes every array argument of a call from Python (0.07-0.13 us apiece); the
     ``*_at`` functions take one array, this one, and find the plant's others at the addresses
-    it holds, as :func:`acceleration` finds Pinocchio's (``ptr``, its first seven entries).
-    The arrays must live as long as the context and never be replaced (the plant keeps them
-    as its own for its whole life); their dtype, shape and C layout are checked here.
+    it holds (``ptr``: the seven arrays of the rigid-body terms, :func:`terms_arrays`). The
+    arrays must live as long as the context and never be replaced (the plant keeps them as
+    its own for its whole life); their dtype, shape and C layout are checked here.
     """
     nq = w.shape[1] // 2
     n = idx.shape[0]
@@ -426,7 +645,8 @@ def context(w, idx, par, drv, geo, lf, ptr) -> np.ndarray:
         (w, np.float64, (WORK_ROWS, 2 * nq)), (idx, np.int64, (n, 2)),
         (par, np.float64, (n, NPAR)), (drv, np.float64, (n, 4)),
         (geo, np.float64, (SUPPORT + nq,)), (lf, np.float64, (nq + 1, max(nq, PEE + 3))),
-        (ptr, np.int64, (7,)),
+        (ptr, np.int64, (7,)), (body, np.float64, (nq + 1, NBODY)),
+        (rb, np.float64, (nq + 1, NRB)), (rep, np.float64, (PEE + 3 + n,)),
     )
     for a, dtype, shape in expect:
         if a.dtype != dtype or a.shape != shape or not a.flags.c_contiguous:
@@ -436,9 +656,27 @@ def context(w, idx, par, drv, geo, lf, ptr) -> np.ndarray:
             )
     ctx = np.zeros(CTX_SIZE, dtype=np.int64)
     ctx[:7] = ptr
-    ctx[CTX_W:CTX_NQ] = [a.ctypes.data for a in (w, idx, par, drv, geo, lf)]
+    ctx[CTX_W:CTX_NQ] = [a.ctypes.data for a in (w, idx, par, drv, geo, lf, body, rb, rep)]
     ctx[CTX_NQ], ctx[CTX_N] = nq, n
     return ctx
+
+
+def terms_arrays(nq: int) -> tuple:
+    """
+    Return the zeroed arrays of :func:`rigid_body_terms` and their addresses.
+
+    M (nq x nq), the nonlinear effects (nq), the Jacobian by column (nq x 6), the end
+    effector's parent joint's rotation by column (3 x 3), origin (3), velocity and acceleration
+    (6 each). M's entries of joints on different branches stay zero: they are never written.
+    """
+    arrays = (np.zeros((nq, nq)), np.zeros(nq), np.zeros((nq, 6)), np.zeros((3, 3)),
+              np.zeros(3), np.zeros(6), np.zeros(6))
+    return arrays, np.array([a.ctypes.data for a in arrays], dtype=np.int64)
+
+
+def scratch_arrays(nq: int, n: int) -> tuple:
+    """Return a zeroed scratch array of the rigid-body terms and a zeroed report array."""
+    return np.zeros((nq + 1, NRB)), np.zeros(PEE + 3 + n)
 
 
 def work_array(nq: int) -> np.ndarray:
@@ -475,24 +713,25 @@ def factor_array(nq: int) -> np.ndarray:
     return np.zeros((nq + 1, max(nq, PEE + 3)))
 
 
-def warm_up(idx, par, drv, geo, ptr) -> tuple:
+def warm_up(idx, par, drv, geo, body) -> tuple:
     """
-    Call the compiled functions once on copies of a plant's arrays (``ptr``: its data's).
+    Call the compiled functions once on copies of a plant's arrays.
 
     numba loads (or compiles) a function at its first call, 0.2-0.5 s even from its on-disk
-    cache: at the plant's construction, not in the first step of a run. The plant's data must
-    hold a ``computeAllTerms`` of some state (M positive definite).
-
-    Return the :func:`entry` of :func:`first_stage_at`, :func:`next_stage_at` and
-    :func:`last_stage_at` for the argument types of these calls, which are the plant's.
+    cache: at the plant's construction, not in the first step of a run. Return the
+    :func:`entry` of :func:`period_at` and :func:`terms_at` for the argument types of these
+    calls, which are the plant's.
     """
     nq = geo.shape[0] - SUPPORT
+    n = idx.shape[0]
     d = drv.copy()
-    stage(work_array(nq), 0, 0.0, np.zeros(nq), nq, idx, par, d)  # Plant._compiled_forces's
+    stage(work_array(nq), 0, 0.0, np.zeros(nq), nq, idx, par, d)  # Plant._forces's
     w, lf = work_array(nq), factor_array(nq)  # alive while ctx is used
-    ctx = context(w, idx, par, d, geo, lf, ptr)
-    calls = ((first_stage_at, (ctx,)), (next_stage_at, (ctx, 1, 0.0, 0.0)),
-             (last_stage_at, (ctx, 0.0, 0.0)))
+    arrays, ptr = terms_arrays(nq)
+    rb, rep = scratch_arrays(nq, n)
+    w[X, :nq] = 0.1  # a state where M is positive definite
+    ctx = context(w, idx, par, d, geo, lf, ptr, body, rb, rep)
+    calls = ((period_at, (ctx, 0.0, 1e-4, 1)), (terms_at, (ctx,)))
     for fn, args in calls:
         fn(*args)
     return tuple(entry(fn, args) for fn, args in calls)

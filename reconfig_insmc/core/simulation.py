@@ -29,6 +29,7 @@ import numpy as np
 
 from reconfig_insmc.core import registry
 from reconfig_insmc.core.config import ArmConfig, ModuleSpec
+from reconfig_insmc.core.loop_kernel import QuietSteps
 from reconfig_insmc.core.law import (
     DecentralizedLaw,
     JointReference,
@@ -183,6 +184,7 @@ class ReferenceTrack:
         self.next = 0  # the index of the next row the generator computes
         self.base = 0  # the index of rows[0] when rows are kept (those before were forgotten)
         self._pending: list[tuple] = []  # the current block's rows not handed out, reversed
+        self._table: np.ndarray | None = None  # :meth:`table`'s rows
 
     def row(self, k: int) -> tuple:
         """Row k (computing the rows before it first, if they are not done yet)."""
@@ -209,6 +211,23 @@ class ReferenceTrack:
             self.next += 1
         return rows[-1]
 
+    def table(self, steps: int) -> np.ndarray:
+        """
+        Return rows 0 to steps - 1 as one array: y_r, dy_r, d2y_r (a column a module), p_ee.
+
+        For the loop's compiled kernel (:mod:`reconfig_insmc.core.loop_kernel`): the very
+        numbers of :meth:`row`, computed once for every run of the track (a kept track only).
+        """
+        if not self.keep or self.base > 0:
+            raise ValueError("only a kept track from its first row has a table")
+        have = self._table
+        if have is None or len(have) < steps:
+            self.row(steps - 1)
+            have = self._table = np.array(
+                [r[0] + r[1] + r[2] + r[3] for r in self.rows[:steps]], dtype=float
+            )
+        return have[:steps]
+
     def next_starts_interval(self) -> bool:
         """Whether the next row computed starts a knot interval (an IK solve, a few hundred us)."""
         return not self._pending
@@ -234,6 +253,7 @@ class ReferenceTrack:
         if self.keep and drop > 0:
             del self.rows[:drop]
             self.base += drop
+            self._table = None
 
 
 _TRACKS: dict = {}
@@ -492,14 +512,21 @@ def simulate(
     steps = int(round(duration / loop.h))
     rec = Recorder(cfg.n, steps)
     ahead = REFERENCE_AHEAD_STEPS
+    # without the overrun check or a progress report, the quiet steps run compiled
+    quiet = None if check_overruns or progress is not None else QuietSteps.of(loop, rec, steps)
     t_wall = time.perf_counter()
     aborted = None
+    k = 0
     with collector_paused():
-        for k in range(steps):
-            if k % ahead == 0:  # the next rows in one go, the same numbers: see simulate's doc
-                loop.track.row(min(k + ahead, steps) - 1)
-            t, meas, refs = loop.observe(k)
+        while k < steps:
             try:
+                if quiet is not None and k > 0 and quiet.ready():
+                    k = quiet.run(k)
+                    if k == steps:
+                        break
+                if k % ahead == 0:  # the next rows in one go, the same numbers: see the doc
+                    loop.track.row(min(k + ahead, steps) - 1)
+                t, meas, refs = loop.observe(k)
                 if k == 0:
                     loop.reset_laws(meas, refs, t)
                 u = loop.commands(meas, refs, t)
@@ -509,6 +536,7 @@ def simulate(
                 break
             if progress is not None and k % 250 == 0:
                 progress(t, duration)
+            k += 1
     wall = time.perf_counter() - t_wall
     counters = {
         "control_steps": rec.k,
