@@ -571,7 +571,7 @@ MUTANTS = [
     _m("loop: the last command not handed back", LOOP, "loop",
        "law.last_u = float(last_u[i])", "pass"),
     _m("loop: the recorded drive torque of module 0 for all", LOOP, "loop",
-       "row[1 + 8 * n + i] = rep[kn.PEE + 3 + i]", "row[1 + 8 * n + i] = rep[kn.PEE + 3]"),
+       "row[col[C_TAU] + i] = rep[kn.PEE + 3 + i]", "row[col[C_TAU] + i] = rep[kn.PEE + 3]"),
     # PID (core/baselines.py, eq. P1)
     _m("pid: flip -kp e", BASE, B, "- self.kp * e - self.ki", "+ self.kp * e - self.ki"),
     _m("pid: drop -kp e", BASE, B, "- self.kp * e - self.ki", "- self.ki"),

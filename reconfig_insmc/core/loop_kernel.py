@@ -46,18 +46,26 @@ _insmc = kn.njit(error_model="numpy")(ctl.insmc_law)
 #: the laws the kernel steps: class -> its code in the kernel
 KERNELS = {ctl.SMCController: 0, ctl.INSMCController: 1}
 DONE, HANDED_BACK, OVERLOAD, NON_FINITE = 0, 1, 2, 3
+#: the series a quiet step writes into the recorder's row: the keys of simulation.SERIES, each
+#: at the first column the recorder gives it (QuietSteps passes them, as ``col``)
+ROW = ("t", "q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u", "tau_fc",
+       "lambda", "phi", "dphi", "ee", "ee_ref")
+(C_T, C_Q, C_DQ, C_TH, C_DTH, C_QR, C_DQR, C_DDQR, C_U, C_TAU, C_LAM, C_PHI, C_DPHI, C_EE,
+ C_EER) = range(len(ROW))
 
 
 @kn.njit(error_model="numpy")
-def quiet_steps(ctx, kinds, c, st, last_u, plant_limit, ref, table, x0, k0, k1, h, substeps):
+def quiet_steps(ctx, kinds, c, st, last_u, plant_limit, ref, table, col, x0, k0, k1, h,
+                substeps):
     """
     Run steps k0 to k1 - 1 while they are quiet; return (status, k, code, dth, done).
 
     ``ctx``: the plant's context (its state in ``w[X]``); per module ``kinds`` (:data:`KERNELS`),
     the law's constants ``c`` and states ``st`` (rows), its last command ``last_u`` (N m) and
     the plant's torque limit (N m); ``ref``: a row a step of y_r, dy_r, d2y_r (a module each)
-    and the desired end-effector position; ``table``: the recorder's table (its columns,
-    :data:`simulation.SERIES`); ``x0``: the state at the start of the last step taken.
+    and the desired end-effector position; ``table``: the recorder's table, ``col`` the first
+    column of each series of :data:`ROW` in it; ``x0``: the state at the start of the last step
+    taken.
     ``h``: the control period (s), ``substeps`` RK4 steps a period. Status :data:`DONE` (k =
     k1), :data:`HANDED_BACK` (step k is not quiet, nothing of it committed), :data:`OVERLOAD`
     (the plant's code and torsion of :func:`plant_kernel.period_at`, ``done`` RK4 steps of
@@ -91,15 +99,15 @@ def quiet_steps(ctx, kinds, c, st, last_u, plant_limit, ref, table, x0, k0, k1, 
                 return HANDED_BACK, k, 0, 0.0, 0
             u[i] = u_raw
         row = table[k]  # the step is quiet: its row, what the Python step records
-        row[0] = t
+        row[col[C_T]] = t
         for i in range(n):
             li, ri = idx[i, 0], idx[i, 1]
-            row[1 + i], row[1 + n + i] = x[li], x[nq + li]
-            row[1 + 2 * n + i], row[1 + 3 * n + i] = x[ri], x[nq + ri]
-            row[1 + 4 * n + i] = ref[k, i]
-            row[1 + 5 * n + i] = ref[k, n + i]
-            row[1 + 6 * n + i] = ref[k, 2 * n + i]
-            row[1 + 7 * n + i] = u[i]
+            row[col[C_Q] + i], row[col[C_DQ] + i] = x[li], x[nq + li]
+            row[col[C_TH] + i], row[col[C_DTH] + i] = x[ri], x[nq + ri]
+            row[col[C_QR] + i] = ref[k, i]
+            row[col[C_DQR] + i] = ref[k, n + i]
+            row[col[C_DDQR] + i] = ref[k, 2 * n + i]
+            row[col[C_U] + i] = u[i]
             for j in range(st.shape[1]):
                 st[i, j] = new[i, j]
             last_u[i] = u[i]
@@ -115,11 +123,12 @@ def quiet_steps(ctx, kinds, c, st, last_u, plant_limit, ref, table, x0, k0, k1, 
         if not math.isfinite(s):
             return NON_FINITE, k, 0, 0.0, done
         for i in range(n):
-            row[1 + 8 * n + i] = rep[kn.PEE + 3 + i]
-        row[1 + 9 * n], row[2 + 9 * n], row[3 + 9 * n] = rep[kn.LAM], rep[kn.PHI], rep[kn.DPHI]
+            row[col[C_TAU] + i] = rep[kn.PEE + 3 + i]
+        row[col[C_LAM]], row[col[C_PHI]] = rep[kn.LAM], rep[kn.PHI]
+        row[col[C_DPHI]] = rep[kn.DPHI]
         for m in range(3):
-            row[4 + 9 * n + m] = rep[kn.PEE + m]
-            row[7 + 9 * n + m] = ref[k, 3 * n + m]
+            row[col[C_EE] + m] = rep[kn.PEE + m]
+            row[col[C_EER] + m] = ref[k, 3 * n + m]
     return DONE, k1, 0, 0.0, 0
 
 
@@ -143,6 +152,10 @@ class QuietSteps:
         self.limit = np.array(plant.limit, dtype=float)
         self.ref = loop.track.table(steps)
         self.x0 = np.zeros(2 * plant.nq)
+        layout = {key: first for key, first, _ in rec._layout}
+        if set(layout) != set(ROW):  # a series the kernel would not write, or one it lacks
+            raise ValueError(f"the recorder's series {sorted(layout)} are not the kernel's")
+        self.col = np.array([layout[key] for key in ROW], dtype=np.int64)
 
     @classmethod
     def of(cls, loop, rec, steps: int) -> "QuietSteps | None":
@@ -180,7 +193,7 @@ class QuietSteps:
         plant._w[kn.X] = plant.x
         status, k1, code, dth, done = quiet_steps(
             plant._ctx, self.kinds, self.c, st, last_u, self.limit, self.ref,
-            self.rec._table, self.x0, k, self.steps, loop.h, plant.substeps,
+            self.rec._table, self.col, self.x0, k, self.steps, loop.h, plant.substeps,
         )
         for i, law in enumerate(laws):  # the laws as their own steps would leave them
             law._st[:] = st[i, :len(law._st)].tolist()
