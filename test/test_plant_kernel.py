@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,6 +45,33 @@ def test_the_cache_directory_follows_the_source_of_every_compiled_law(monkeypatc
         assert kn.cache_directory() != here, law.__name__
     monkeypatch.setattr(kn.inspect, "getsource", real)
     assert kn.cache_directory() == here
+
+
+def test_the_loops_cache_follows_the_laws_and_both_files(monkeypatch):
+    """
+    The loop kernel's directory changes with a controller's step, the plant's alone does not.
+
+    Its compiled loop calls the laws' step functions and the plant's period, so its digest
+    covers both files and every law either compiles; the plant's cache stays valid across an
+    edit of a controller (the mutation check's controller mutants recompile only the loop).
+    """
+    from reconfig_insmc.core import controllers, loop_kernel as lk
+
+    def loop_dir():
+        return kn.cache_directory((Path(lk.__file__),), lk.LAW_CALLEES + lk.LAW_STEPS, "loop")
+
+    here, plant = loop_dir(), kn.cache_directory()
+    assert here == lk.CACHE and here.name.startswith("loop-") and here != plant
+    real = kn.inspect.getsource
+    for law in lk.LAW_CALLEES + lk.LAW_STEPS + kn._LAWS:
+        monkeypatch.setattr(
+            kn.inspect, "getsource", lambda fn, law=law: real(fn) + ("#" if fn is law else "")
+        )
+        assert loop_dir() != here, law.__name__
+        assert (kn.cache_directory() == plant) == (law not in kn._LAWS), law.__name__
+    monkeypatch.setattr(kn.inspect, "getsource", real)
+    assert {lk._smc.py_func, lk._insmc.py_func} == set(lk.LAW_STEPS)
+    assert lk.LAW_STEPS == (controllers.smc_law, controllers.insmc_law)
     assert kn._drive_root.py_func.__module__ == "reconfig_insmc.core.harmonic_drive"
     assert kn._wall.py_func.__module__ == "reconfig_insmc.core.config"
 

@@ -22,26 +22,40 @@ the plant's own event, as in Python.
 
 Which laws: a module's law takes part when it is exactly :class:`~controllers.SMCController`
 or :class:`~controllers.INSMCController` (:data:`KERNELS`); an arm with any other law (PID,
-ADRC, a plugin, a subclass) steps in Python. The kernel compiles in the plant kernel's cache
-directory, whose name digests this file and the law functions' sources too.
+ADRC, a plugin, a subclass) steps in Python. The kernel's compiled code has a cache directory of
+its own (:data:`CACHE`), named by a digest of this file, the plant kernel's and the sources of
+every function either compiles.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from numba import carray
 from numba.extending import register_jitable
 
-from reconfig_insmc.core import controllers as ctl, plant_kernel as kn
+from reconfig_insmc.core import controllers as ctl, friction as fr, harmonic_drive as hd
+from reconfig_insmc.core import plant_kernel as kn
 from reconfig_insmc.core.plant import SimulationAborted
 
-for _fn in kn.LAW_CALLEES:  # callable from compiled code, and still the plain functions
+#: what the laws' step functions call: registered here, callable from compiled code, and still
+#: the plain functions everywhere else
+LAW_CALLEES = (fr.sgn, fr.friction_law, fr.nominal_friction, fr.friction_regressor,
+               hd.torque_law, ctl.sat, ctl.vgsta_phi, ctl.initial_integral_states,
+               ctl.nominal_terms)
+#: the laws' step functions, compiled here
+LAW_STEPS = (ctl.smc_law, ctl.insmc_law)
+#: this module's compiled code: a directory of its own (a controller's edit leaves the plant's
+#: cache alone), named by a digest of this file, the plant kernel's and every law compiled
+CACHE = kn.cache_directory((Path(__file__),), LAW_CALLEES + LAW_STEPS, prefix="loop")
+kn._prune(CACHE, "loop")
+for _fn in LAW_CALLEES:
     register_jitable(_fn)
 
-_smc = kn.njit(error_model="numpy")(ctl.smc_law)
-_insmc = kn.njit(error_model="numpy")(ctl.insmc_law)
+_smc = kn.njit(directory=CACHE, error_model="numpy")(ctl.smc_law)
+_insmc = kn.njit(directory=CACHE, error_model="numpy")(ctl.insmc_law)
 
 #: the laws the kernel steps: class -> its code in the kernel
 KERNELS = {ctl.SMCController: 0, ctl.INSMCController: 1}
@@ -54,7 +68,7 @@ ROW = ("t", "q", "dq", "theta_m", "dtheta_m", "q_ref", "dq_ref", "ddq_ref", "u",
  C_EER) = range(len(ROW))
 
 
-@kn.njit(error_model="numpy")
+@kn.njit(directory=CACHE, error_model="numpy")
 def quiet_steps(ctx, kinds, c, st, last_u, plant_limit, ref, table, col, x0, k0, k1, h,
                 substeps):
     """

@@ -45,9 +45,10 @@ one array argument is the :func:`context` of all of them.
 
 Numba caches compiled code on disk, but it checks only the file of each function it compiles,
 not the files of the functions inlined into it. So the cache lives in a directory named by a
-digest of this file, of :mod:`loop_kernel`'s and of the source of every function either
-compiles, the controllers' step functions included (:func:`cache_directory`): a change to any
-of the laws, wherever it is written, compiles anew.
+digest of this file and of the source of every function compiled here
+(:func:`cache_directory`): a change to any of the laws, wherever it is written, compiles anew.
+:mod:`loop_kernel`, whose compiled loop calls this module's functions, has a directory of its
+own, named by a digest of both files and of the laws either compiles.
 
 Why one file of this length: numba compiles what one module defines together, and the
 compiled cache is keyed by this file's digest; the stages share one work-array layout.
@@ -68,7 +69,7 @@ from numba import carray, typeof, types
 from numba.extending import intrinsic, register_jitable
 import numpy as np
 
-from reconfig_insmc.core import config as _config, controllers as _ctl, friction as _friction_mod
+from reconfig_insmc.core import config as _config, friction as _friction_mod
 from reconfig_insmc.core import harmonic_drive as _hd
 from reconfig_insmc.core import linalg as _linalg
 
@@ -76,31 +77,24 @@ from reconfig_insmc.core import linalg as _linalg
 _CALLEES = (_hd.offset_law, _hd.torsion_law)
 _LAWS = (_friction_mod.friction_law, _hd.drive_root, _hd.ripple_law, _config.ramped_sine,
          _linalg.combine, _linalg.lu_factor, _linalg.lu_solve, _linalg.lu_det)
-#: what the laws' step functions call, registered by :mod:`loop_kernel`, which compiles them
-LAW_CALLEES = (_friction_mod.sgn, _friction_mod.friction_law, _friction_mod.nominal_friction,
-               _friction_mod.friction_regressor, _hd.torque_law, _ctl.sat, _ctl.vgsta_phi,
-               _ctl.initial_integral_states, _ctl.nominal_terms)
-#: the laws' step functions (:mod:`loop_kernel`)
-LAW_STEPS = (_ctl.smc_law, _ctl.insmc_law)
-#: the files whose compiled functions share the cache: this one and the loop's kernel
-_FILES = (Path(__file__), Path(__file__).with_name("loop_kernel.py"))
 
 
-def cache_directory() -> Path:
+def cache_directory(files: tuple = (), functions: tuple = (), prefix: str = "numba") -> Path:
     """
     Return the directory of the compiled code: named by a digest of every compiled source.
 
-    The digest covers this module's file, :mod:`loop_kernel`'s and the source of each law
-    either compiles, so an edit of eq. (2), eq. (3) or a controller's step in its own module
-    gives a new directory, never a stale cache. Beside this
-    file when it is writable (``__pycache__``), else in the user's cache directory.
+    The digest covers this module's file and the source of each law it compiles, so an edit
+    of eq. (2) or (3) in its own module gives a new directory, never a stale cache; and
+    ``files`` and ``functions``, for a module whose compiled code calls this one's
+    (:mod:`loop_kernel`, its own ``prefix``). Beside this file when it is writable
+    (``__pycache__``), else in the user's cache directory.
     """
-    h = hashlib.sha256()
-    for path in _FILES:
-        h.update(path.read_bytes())
-    for fn in _CALLEES + _LAWS + LAW_CALLEES + LAW_STEPS:
+    h = hashlib.sha256(Path(__file__).read_bytes())
+    for path in files:
+        h.update(Path(path).read_bytes())
+    for fn in _CALLEES + _LAWS + tuple(functions):
         h.update(inspect.getsource(fn).encode())
-    name = f"numba-{h.hexdigest()[:16]}"
+    name = f"{prefix}-{h.hexdigest()[:16]}"
     local = Path(__file__).resolve().parent / "__pycache__"
     if os.access(local if local.exists() else local.parent, os.W_OK):
         return local / name
@@ -119,10 +113,10 @@ def _caching_in(directory: Path):
         numba.config.CACHE_DIR = before
 
 
-def _prune(directory: Path) -> None:
-    """Remove the caches of earlier sources beside ``directory`` (best effort)."""
+def _prune(directory: Path, prefix: str = "numba") -> None:
+    """Remove the caches of earlier sources beside ``directory``, of its prefix (best effort)."""
     try:
-        for old in directory.parent.glob("numba-*"):
+        for old in directory.parent.glob(f"{prefix}-*"):
             if old != directory and old.is_dir():
                 shutil.rmtree(old, ignore_errors=True)
     except OSError:
@@ -135,10 +129,10 @@ for _fn in _CALLEES:  # callable from compiled code, and still the plain functio
     register_jitable(_fn)
 
 
-def njit(*args, **kwargs):
-    """Compile a function with numba (``cache=True``), the cache in :data:`CACHE`."""
+def njit(*args, directory: Path | None = None, **kwargs):
+    """Compile with numba (``cache=True``), the cache in ``directory`` or :data:`CACHE`."""
     def deco(fn):
-        with _caching_in(CACHE):
+        with _caching_in(directory or CACHE):
             return numba.njit(cache=True, **kwargs)(fn)
 
     if args and callable(args[0]):
