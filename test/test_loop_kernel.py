@@ -50,6 +50,16 @@ def _weak_motor(cfg, fraction):
                       *cfg.modules[1:]))
 
 
+def _unlimited(cfg, limit):
+    """Return cfg with every motor's limit, true and nominal, at ``limit`` (N m): no clipping."""
+    mods = tuple(
+        dataclasses.replace(m, torque_limit=limit,
+                            nominal=dataclasses.replace(m.nominal, torque_limit=limit))
+        for m in cfg.modules
+    )
+    return dataclasses.replace(cfg, modules=mods)
+
+
 CASES = {
     "a smc": (lambda: load_arm_config("a"), "smc", 2.0),
     "a insmc": (lambda: load_arm_config("a"), "insmc", 2.0),
@@ -61,6 +71,8 @@ CASES = {
     "a drawn (insmc)": (lambda: draw_plant(load_arm_config("a"), 1001, 0.3)[0], "insmc", 3.0),
     "narrow estimate, out of eq. 2's domain (smc)": (
         lambda: _narrow(load_arm_config("a"), 0.7), "smc", 1.0),
+    "out of eq. 2's domain, never clipped (smc)": (
+        lambda: _unlimited(_narrow(load_arm_config("a"), 0.9), 1e3), "smc", 1.0),
     "soft drive, overload (insmc)": (lambda: _soft(load_arm_config("a"), 0.05, 50), "insmc", 3.0),
     "soft drive, clipped then overload (insmc)": (
         lambda: _soft(load_arm_config("a"), 0.1, 10), "insmc", 3.0),
@@ -123,6 +135,9 @@ def test_the_cases_hand_back_and_abort_as_named(monkeypatch):
         kinds[case] = {e.kind for e in events}, (counters["aborted"] or {}).get("kind")
     assert "command_saturated" in kinds["a drawn, clipped (smc)"][0]
     assert kinds["true limit below the commands (smc)"][0] == {"torque_limit"}
+    make, law, duration = CASES["out of eq. 2's domain, never clipped (smc)"]
+    _, events, _ = simulate(make(), law, duration, check_overruns=False)
+    assert events[0].kind == "hd_model_out_of_domain"  # handed back for the estimate alone
     assert "hd_model_out_of_domain" in kinds["narrow estimate, out of eq. 2's domain (smc)"][0]
     assert kinds["soft drive, overload (insmc)"] == ({"hd_overload"}, "hd_overload")
     clipped, aborted = kinds["soft drive, clipped then overload (insmc)"]
