@@ -496,7 +496,10 @@ def simulate(
 
     Returns (time series arrays, events, counters). The run stops early, with a named event, on
     a harmonic-drive overload or a non-finite state. ``check_overruns=False``: no
-    ``controller_overrun`` events (:class:`ClosedLoop`), whatever the machine's timing.
+    ``controller_overrun`` events (:class:`ClosedLoop`), whatever the machine's timing; and,
+    without ``progress``, the run's quiet steps are taken by the compiled loop
+    (:class:`~reconfig_insmc.core.loop_kernel.QuietSteps`, SMC and INSMC arms): the same
+    functions on the same numbers, the same bits, every other step the Python one below.
 
     Python's cyclic garbage collector is off during the loop, which makes no reference cycles
     (``test_simulation.py``): its full passes walk every object of the process (1e5 of them
