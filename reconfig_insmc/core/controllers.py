@@ -446,10 +446,12 @@ class INSMCController(ModelBasedLaw):
         if g.anti_windup not in ("conditional", "off"):
             raise ValueError(f"anti_windup must be conditional or off, got {g.anti_windup!r}")
         self.g = g
-        self.kappa1, self.kappa2 = vgsta_gains(g.vgsta)
         super().__init__(nominal, gains, period)
         self._c = insmc_constants(nominal, g, period)
         self.reset()
+
+    kappa1 = property(lambda self: self._c[KAPPA1], doc="eq. (36)'s kappa1, of the constants")
+    kappa2 = property(lambda self: self._c[KAPPA2], doc="eq. (36)'s kappa2, of the constants")
 
     def reset(self, meas=None, ref=None, t=None, held_torque=None) -> None:
         """Clear the integral states; z(0) is set at the first step after (D13, eq. 8)."""

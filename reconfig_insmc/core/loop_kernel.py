@@ -162,7 +162,7 @@ class QuietSteps:
         laws = loop.controllers
         self.kinds = np.array(kinds, dtype=np.int64)
         self.c = np.array([law._c + (0.0,) * (ctl.NINSMC - len(law._c)) for law in laws])
-        self.width = max(ctl.NSTATE_INSMC, 1)
+        self.width = ctl.NSTATE_INSMC  # the most states a law of KERNELS keeps
         self.limit = np.array(plant.limit, dtype=float)
         self.ref = loop.track.table(steps)
         self.x0 = np.zeros(2 * plant.nq)
@@ -219,10 +219,8 @@ class QuietSteps:
         if status == OVERLOAD:
             plant.x = self.x0.copy()
             plant.plant_steps += done
-            t0 = loop.time(k1)
-            plant.t = t0 + done * ((loop.time(k1 + 1) - t0) / plant.substeps)
             try:
-                plant._overload(code, dth)
+                plant._overload_in_period(code, dth, loop.time(k1), loop.time(k1 + 1), done)
             except SimulationAborted as exc:
                 plant.events.append(exc.event)
                 raise

@@ -300,11 +300,16 @@ class Plant:
         kn.acceleration(self._w, self._geo, self._ptr, t, self._lf)
         return (self._w[kn.ACC, :nq].copy(), *self._report(self._taus()))
 
-    def _report(self, taus: list) -> tuple:
-        """(lambda, taus, p_ee, phi, phi') of plant_kernel.acceleration's last solve."""
+    def _report(self, taus: list, rep: list | None = None) -> tuple:
+        """
+        (lambda, taus, p_ee, phi, phi') of a report row: plant_kernel.acceleration's last solve.
+
+        ``rep``: the row as floats (the first stage's, from period_at); default the last solve's.
+        """
         if not self.constrained:
             return 0.0, taus, None, None, None
-        rep = self._lf[self.nq].tolist()  # the report row as floats, in one conversion
+        if rep is None:
+            rep = self._lf[self.nq].tolist()  # the report row as floats, in one conversion
         return rep[kn.LAM], taus, rep[kn.PEE:kn.PEE + 3], rep[kn.PHI], rep[kn.DPHI]
 
     def _taus(self) -> list:
@@ -400,14 +405,16 @@ class Plant:
         code, dth, done = self._period(self._ctx, t0, h, n)
         self.plant_steps += done
         if code:
-            self.t = t0 + done * h
-            self._overload(code, dth)
+            self._overload_in_period(code, dth, t0, t1, done)
         rep = self._rep.tolist()
-        taus = rep[kn.PEE + 3:]
-        first = (0.0, taus, None, None, None) if not self.constrained else (
-            rep[kn.LAM], taus, rep[kn.PEE:kn.PEE + 3], rep[kn.PHI], rep[kn.DPHI])
+        first = self._report(rep[kn.PEE + 3:], rep)
         self._accept(self._w[kn.X].copy(), t1)
         return first
+
+    def _overload_in_period(self, code: int, dth: float, t0: float, t1: float, done: int):
+        """Raise period_at's overload: at the start of RK4 step ``done`` of the period t0..t1."""
+        self.t = t0 + done * ((t1 - t0) / self.substeps)
+        self._overload(code, dth)
 
     def _accept(self, x: np.ndarray, t1: float) -> None:
         """Take the integrated state x at t1 (s); raise SimulationAborted if it is not finite."""
